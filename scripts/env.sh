@@ -1,0 +1,41 @@
+# Sourced by scripts/run and scripts/test: creates (or reuses) .venv with everything the suite needs.
+# Where a ROS 2 Jazzy install is sourced (ROS_DISTRO=jazzy and its rclpy importable), the venv
+# sees the system packages and the registry's ROS wheels are not installed.
+set -euo pipefail
+HEXAPOD_ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+VENV="$HEXAPOD_ROOT/.venv"
+PY="${PYTHON:-python3}"
+
+system_jazzy=0
+if [ "${ROS_DISTRO:-}" = "jazzy" ] && "$PY" -c "import rclpy" >/dev/null 2>&1; then
+  system_jazzy=1
+fi
+
+if [ ! -x "$VENV/bin/python" ]; then
+  if [ "$system_jazzy" = 1 ]; then
+    "$PY" -m venv --system-site-packages "$VENV"
+  else
+    "$PY" -m venv "$VENV"
+  fi
+fi
+
+# Reinstall only when the requirements or the packaging change (a stamp of their hash).
+stamp="$VENV/.hexapod-stamp"
+want="$(cat "$HEXAPOD_ROOT/requirements.txt" "$HEXAPOD_ROOT/requirements-ros.txt" \
+        "$HEXAPOD_ROOT"/src/*/setup.py "$HEXAPOD_ROOT"/src/*/setup.cfg | sha256sum | cut -c1-16)-$system_jazzy"
+if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
+  echo "[hexapod_ros] installing into $VENV" >&2
+  "$VENV/bin/python" -m pip install -q --upgrade pip "setuptools>=68" wheel >/dev/null
+  "$VENV/bin/python" -m pip install -q -r "$HEXAPOD_ROOT/requirements.txt"
+  if [ "$system_jazzy" = 0 ]; then
+    "$VENV/bin/python" -m pip install -q -r "$HEXAPOD_ROOT/requirements-ros.txt"
+  fi
+  "$VENV/bin/python" -m pip install -q --no-deps --no-build-isolation \
+    -e "$HEXAPOD_ROOT/src/hexapod_msgs_py" -e "$HEXAPOD_ROOT/src/hexapod_ros"
+  echo "$want" > "$stamp"
+fi
+
+# DDS stays on loopback, always; each run gets its own domain unless one is given.
+export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-$(( ($$ % 100) + 1 ))}"
+export PATH="$VENV/bin:$PATH"

@@ -1,0 +1,30 @@
+"""QoS profiles of the suite's topics (one place, so publishers and subscribers always match)."""
+from __future__ import annotations
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+#: Commands (pose_cmd, leg_cmd): reliable, volatile, depth 10, so that a plain
+#: `ros2 topic pub` (reliable/volatile by default) matches and no stale command replays.
+COMMAND_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=10,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+)
+
+#: Measured state (joint_states, pose, step_states): reliable, volatile, depth 10, like
+#: robot_state_publisher's joint_states.
+STATE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=10,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+)
+
+#: Status topics: the last state is kept for late joiners (transient local, depth 1).
+STATUS_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+
+#: /diagnostics, as diagnostic_updater publishes it.
+DIAGNOSTICS_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=10,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+)

@@ -1,0 +1,34 @@
+"""Packaging for hexapod_ros: pip-installable and a valid ament_python package."""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "hexapod_ros"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "tests"]),
+    # The YAML defaults live in the repository's top-level config/ (the package's
+    # hexapod_ros/config is a link to it) and ship inside the package, so an installed
+    # wheel, an editable install and a colcon install all find the same defaults.
+    package_data={PACKAGE: ["config/*.yaml", "protocol/*.dbc"]},
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/config", glob(f"{PACKAGE}/config/*.yaml")),
+        (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
+    ],
+    python_requires=">=3.11",
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="hexapod_ros team",
+    maintainer_email="hexapod-ros@example.org",
+    description="ROS 2 suite for the 3-CPS/RPPS hexapod and its active surface",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            "hexapod-ros = hexapod_ros.cli.main:main",
+        ],
+    },
+)
