@@ -1,0 +1,113 @@
+"""Shared test fixtures: DDS confined to loopback with a per-run domain, and processes that are
+always stopped by their pid, pass or fail."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+# Before anything imports rclpy: DDS discovery on loopback only, and a domain of this run's own
+# (the pid spreads parallel runs over domains 10..99 so that they do not cross-talk).
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.setdefault("ROS_DOMAIN_ID", str(10 + os.getpid() % 90))
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+CONFIG_DIR = REPO_ROOT / "config"
+SHARED_DIR = REPO_ROOT.parent / "shared"
+
+
+def ros_env(**extra: str) -> dict[str, str]:
+    """Environment for a child process that may start rclpy: loopback DDS, this run's domain."""
+    env = dict(os.environ)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["PYTHONUNBUFFERED"] = "1"
+    env.update(extra)
+    return env
+
+
+class Processes:
+    """Starts child processes and stops every one of them by its pid at teardown."""
+
+    def __init__(self) -> None:
+        self.procs: list[subprocess.Popen] = []
+
+    def start(self, args: list[str], **kwargs) -> subprocess.Popen:
+        kwargs.setdefault("env", ros_env())
+        kwargs.setdefault("stdout", subprocess.PIPE)
+        kwargs.setdefault("stderr", subprocess.PIPE)
+        kwargs.setdefault("text", True)
+        proc = subprocess.Popen(args, start_new_session=True, **kwargs)
+        self.procs.append(proc)
+        return proc
+
+    def hexapod_ros(self, *args: str, **kwargs) -> subprocess.Popen:
+        """Start `hexapod-ros ARGS...` with this interpreter."""
+        return self.start([sys.executable, "-m", "hexapod_ros.cli.main", *args], **kwargs)
+
+    @staticmethod
+    def stop(proc: subprocess.Popen, timeout: float = 10.0) -> None:
+        """SIGINT, then SIGTERM, then SIGKILL, to this pid only."""
+        if proc.poll() is None:
+            for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
+                try:
+                    proc.send_signal(sig)
+                except ProcessLookupError:
+                    break
+                try:
+                    proc.wait(wait)
+                    break
+                except subprocess.TimeoutExpired:
+                    continue
+        for stream in (proc.stdout, proc.stderr, proc.stdin):
+            if stream is not None:
+                try:
+                    stream.close()
+                except OSError:
+                    pass
+
+    def stop_all(self) -> None:
+        for proc in reversed(self.procs):
+            self.stop(proc)
+        self.procs.clear()
+
+
+@pytest.fixture
+def processes():
+    group = Processes()
+    try:
+        yield group
+    finally:
+        group.stop_all()
+
+
+@pytest.fixture
+def rclpy_context():
+    """An initialised rclpy context of this test's own, shut down at the end."""
+    import rclpy
+    from rclpy.context import Context
+
+    context = Context()
+    rclpy.init(context=context)
+    try:
+        yield context
+    finally:
+        if context.ok():
+            rclpy.shutdown(context=context)
+
+
+def wait_for(predicate, timeout: float, interval: float = 0.02, spin=None) -> bool:
+    """Poll `predicate` (optionally calling `spin()` between polls) until true or `timeout` [s]."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        if spin is not None:
+            spin()
+        else:
+            time.sleep(interval)
+    return bool(predicate())
