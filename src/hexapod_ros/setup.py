@@ -29,6 +29,11 @@ setup(
     entry_points={
         "console_scripts": [
             "hexapod-ros = hexapod_ros.cli.main:main",
+            # `ros2 run hexapod_ros <node>` entry points (one per node module's main())
+            "driver_node = hexapod_ros.nodes.driver_node:main",
+            "pose_command_node = hexapod_ros.nodes.pose_command_node:main",
+            "surface_manager_node = hexapod_ros.nodes.surface_manager_node:main",
+            "recorder_node = hexapod_ros.nodes.recorder_node:main",
         ],
     },
 )

@@ -28,7 +28,7 @@ class Topics:
     LEG_CMD = "leg_cmd"  # sensor_msgs/JointState, commanded actuator lengths [m]
     JOINT_STATES = "joint_states"  # sensor_msgs/JointState, measured actuator lengths [m]
     STEP_STATES = "step_states"  # std_msgs/Int32MultiArray-like step counters (driver)
-    STATUS = "status"  # diagnostic-style status of the pose-command node
+    STATUS = "status"  # diagnostic_msgs/DiagnosticStatus of the pose-command node (see PoseStatus)
     DRIVER_STATUS = "driver_status"
     DIAGNOSTICS = "/diagnostics"  # diagnostic_msgs/DiagnosticArray (absolute, ROS convention)
     # surface manager
@@ -50,3 +50,16 @@ def join_topic(namespace: str, name: str) -> str:
     if name.startswith("/"):
         return name
     return f"{namespace.rstrip('/')}/{name}" if namespace not in ("", "/") else f"/{name}"
+
+
+class PoseStatus:
+    """States of a hexapod's pose-command node, published on `status` as a
+    diagnostic_msgs/DiagnosticStatus whose `message` is the state and whose values carry
+    `state`, `reason` (why rejected or faulted, '' otherwise) and `target` (the accepted pose)."""
+
+    IDLE = "idle"  # at the last target (or never commanded)
+    MOVING = "moving"
+    REJECTED = "rejected"  # the last command was refused; nothing moved
+    FAULT = "fault"  # the driver reports a fault or is silent; needs recovery
+    STOPPED = "stopped"  # halted by ~/stop before reaching the target
+    ALL = (IDLE, MOVING, REJECTED, FAULT, STOPPED)
