@@ -19,8 +19,9 @@ _J = np.array([1, 2, 0])
 #: Convergence criteria of the issue: 1e-12 m on the constraint distances, 1e-12 rad on the angles.
 DISTANCE_TOLERANCE = 1e-12
 ANGLE_TOLERANCE = 1e-12
-#: Below this Hadamard ratio |det J| / prod(row norms) the constraint Jacobian is called singular.
-SINGULAR_RATIO = 1e-9
+#: Below this Hadamard ratio (see hadamard_ratio) a configuration is called singular or
+#: ill-conditioned; at the default geometry it corresponds to a pose condition number of ~1e6.
+SINGULAR_RATIO = 1e-5
 #: Newton steps are clipped to this [rad], so that a far guess does not jump across modes wildly.
 MAX_STEP = 0.3
 
@@ -60,8 +61,13 @@ def _partials(base_points, lengths, angles):
 
 
 def hadamard_ratio(base_points, lengths, angles) -> np.ndarray:
-    """(N,) |det J| / prod(row norms) of the constraint Jacobian: 1 well conditioned, 0 singular."""
+    """(N,) |det J| / prod(row norms) of the constraint Jacobian in arc-length variables
+    (h_i dpsi_i): 1 well conditioned, 0 at a forward (type II) singularity. Arc length rather than
+    angle, so that a short arm (whose angle hardly matters) does not read as a singularity."""
     _, a, b = _partials(base_points, lengths, angles)
+    h = lengths[:, 3:]
+    a = a / h[:, _I]
+    b = b / h[:, _J]
     det = a[:, 0] * a[:, 1] * a[:, 2] + b[:, 0] * b[:, 1] * b[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.nan_to_num(np.abs(det) / np.sqrt(a * a + b * b).prod(axis=1))
@@ -70,13 +76,12 @@ def hadamard_ratio(base_points, lengths, angles) -> np.ndarray:
 @dataclass
 class ArmAngleSolution:
     """Result of `solve`: angles (N,3) [rad], and per row whether it converged, the final
-    distance residual [m], the last Newton step [rad] and the Hadamard ratio of the Jacobian."""
+    distance residual [m] and the last Newton step [rad]."""
 
     angles: np.ndarray
     converged: np.ndarray
     residual: np.ndarray
     last_step: np.ndarray
-    hadamard_ratio: np.ndarray
     iterations: int
 
 
@@ -91,7 +96,6 @@ def solve(base_points, side_lengths, lengths, initial_angles, max_iterations: in
     n = theta.shape[0]
     last = np.full(n, np.inf)
     residual = np.full(n, np.inf)
-    ratio = np.zeros(n)
     active = np.ones(n, dtype=bool)
     iterations = 0
     for iterations in range(1, max_iterations + 1):
@@ -107,9 +111,7 @@ def solve(base_points, side_lengths, lengths, initial_angles, max_iterations: in
         a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
         b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
         det = a0 * a1 * a2 + b0 * b1 * b2
-        rows = np.sqrt((a * a + b * b)).prod(axis=1)
         with np.errstate(divide="ignore", invalid="ignore"):
-            ratio[idx] = np.abs(det) / rows
             r0, r1, r2 = -f[:, 0], -f[:, 1], -f[:, 2]
             d0 = (r0 * a1 * a2 - b0 * r1 * a2 + b0 * b1 * r2) / det
             d1 = (a0 * a2 * r1 - a0 * b1 * r2 + r0 * b1 * b2) / det
@@ -129,4 +131,4 @@ def solve(base_points, side_lengths, lengths, initial_angles, max_iterations: in
         active[idx[done]] = False
     final = np.abs(constraint_residuals(base_points, side_lengths, lengths, theta)).max(axis=1)
     converged = (final < DISTANCE_TOLERANCE) & (last < ANGLE_TOLERANCE)
-    return ArmAngleSolution(theta, converged, final, last, ratio, iterations)
+    return ArmAngleSolution(theta, converged, final, last, iterations)

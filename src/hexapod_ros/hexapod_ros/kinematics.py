@@ -70,28 +70,31 @@ class Hexapod:
 
     # ----------------------------------------------------------------- inverse
     def _joint_xyz(self, poses: np.ndarray):
-        """(N,6) poses -> Sx, Sy, Sz (N,3 each): joint centres S_i = t + R p_i (p_i.z = 0)."""
+        """(N,6) poses -> Sx, Sy, Sz (N,3 each): joint centres S_i = t + R p_i.
+
+        R p_i is applied factor by factor (Rx, then Ry, then Rz) using p_i.z = 0, which takes
+        fewer array operations than forming R; this is the hot path of every inverse call.
+        """
         c = np.cos(poses[:, 3:])
         s = np.sin(poses[:, 3:])
         cr, cp, cy = c[:, 0:1], c[:, 1:2], c[:, 2:3]
         sr, sp, sy = s[:, 0:1], s[:, 1:2], s[:, 2:3]
-        spsr = sp * sr
-        r00, r01 = cy * cp, cy * spsr - sy * cr
-        r10, r11 = sy * cp, sy * spsr + cy * cr
-        r20, r21 = -sp, cp * sr
         px, py = self._px, self._py
-        sx = poses[:, 0:1] + r00 * px + r01 * py
-        sy_ = poses[:, 1:2] + r10 * px + r11 * py
-        sz = poses[:, 2:3] + r20 * px + r21 * py
+        # Rx p = (px, cr py, sr py); Ry (Rx p) = (X, Y, Z)
+        x = cp * px + (sp * sr) * py
+        y = cr * py
+        z = (cp * sr) * py - sp * px
+        # Rz (X, Y, Z) + t
+        sx = poses[:, 0:1] + (cy * x - sy * y)
+        sy_ = poses[:, 1:2] + (sy * x + cy * y)
+        sz = poses[:, 2:3] + z
         return sx, sy_, sz
 
     def inverse(self, poses) -> np.ndarray:
         """(6,) or (N,6) poses [m, rad] -> actuator lengths q [m], same form (paper eq. 2-4)."""
         arr, single = as_batch(poses, 6, "poses")
         sx, sy, sz = self._joint_xyz(arr)
-        out = np.empty((arr.shape[0], 6))
-        out[:, :3] = sz
-        out[:, 3:] = np.hypot(sx - self._bx, sy - self._by)
+        out = np.concatenate([sz, np.hypot(sx - self._bx, sy - self._by)], axis=1)
         return out[0] if single else out
 
     def joint_centres(self, poses) -> np.ndarray:
@@ -220,11 +223,8 @@ class Hexapod:
         poses = pose_from_points(points, g.platform_points)
         residual = np.abs(self.inverse(poses) - arr).max(axis=1)
         # The forward singularity is where the constraint Jacobian of the arm angles loses rank;
-        # its Hadamard ratio is cheap (no SVD per row) and already known from the last Newton step.
-        ratio = sol.hadamard_ratio
-        if failed.size:
-            ratio = ratio.copy()
-            ratio[failed] = arm_angles.hadamard_ratio(g.base_points, arr[failed], angles[failed])
+        # its Hadamard ratio is cheap (no SVD per row, unlike conditioning()).
+        ratio = arm_angles.hadamard_ratio(g.base_points, arr, angles)
         unreachable = np.array([bool(r) for r in reasons])
         not_converged = ~unreachable & ~(residual <= VERIFY_TOLERANCE)
         singular = ~unreachable & ~not_converged & ~(ratio >= arm_angles.SINGULAR_RATIO)
