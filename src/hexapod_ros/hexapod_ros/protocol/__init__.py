@@ -1,0 +1,30 @@
+"""The stepper CAN protocol (pure: no rclpy, no I/O): identifier layout, DBC codec, bus load.
+
+The frame layout lives in `hexapod_stepper.dbc`; `StepperCodec` encodes and decodes it with
+cantools into the typed payloads of `codec`; `ids` composes the 11-bit identifiers (function,
+hexapod id, axis); `busload` gives worst-case frame lengths and update rates (docs/driver.md).
+"""
+from hexapod_ros.protocol.codec import (  # noqa: F401
+    AxisCommand,
+    AxisState,
+    AxisStatus,
+    Decoded,
+    EmergencyStop,
+    EStopReason,
+    Fault,
+    Heartbeat,
+    MalformedFrame,
+    ProtocolError,
+    StepperCodec,
+    UnknownFrame,
+)
+from hexapod_ros.protocol.ids import (  # noqa: F401
+    AXIS_COUNT,
+    BROADCAST_HEXAPOD,
+    MAX_HEXAPOD_ID,
+    MIN_HEXAPOD_ID,
+    FrameId,
+    Function,
+    make_id,
+    parse_id,
+)

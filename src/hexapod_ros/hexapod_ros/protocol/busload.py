@@ -1,0 +1,71 @@
+"""Bus load of the protocol: frame lengths with worst-case bit stuffing, and update rates.
+
+A classic CAN data frame with an 11-bit identifier has 34 + 8·n bits that bit stuffing can
+lengthen (SOF, identifier, RTR, IDE, r0, DLC, data, CRC) and 13 that it cannot (CRC delimiter,
+ACK slot and delimiter, end of frame, intermission). In the worst case one stuff bit follows
+every four bits after the first, giving floor((34 + 8·n - 1) / 4) stuff bits (Davis, Burns,
+Bril, Lukkien, "Controller Area Network (CAN) schedulability analysis", 2007):
+8 data bytes -> 135 bits, 1 byte -> 65 bits, 4 bytes -> 95 bits.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from hexapod_ros.protocol.ids import AXIS_COUNT
+
+DEFAULT_BITRATE = 1_000_000  # [bit/s]
+
+COMMAND_BYTES = 8
+STATUS_BYTES = 8
+HEARTBEAT_BYTES = 4
+ESTOP_BYTES = 1
+
+
+def frame_bits(data_bytes: int, extended_id: bool = False, worst_case_stuffing: bool = True) -> int:
+    """Bits on the wire of one classic CAN data frame carrying `data_bytes` (0..8), incl. intermission."""
+    if not 0 <= data_bytes <= 8:
+        raise ValueError(f"classic CAN carries 0..8 data bytes, got {data_bytes}")
+    stuffable = (54 if extended_id else 34) + 8 * data_bytes
+    stuff = (stuffable - 1) // 4 if worst_case_stuffing else 0
+    return stuffable + 13 + stuff
+
+
+@dataclass(frozen=True)
+class BusLoad:
+    """Load of `hexapods` hexapods updated at `update_rate` [Hz] on one bus of `bitrate` [bit/s]."""
+
+    bits_per_update: int  # one hexapod: 6 commands + 6 statuses [bit]
+    heartbeat_bits_per_second: float  # one hexapod: 6 heartbeats at heartbeat_rate [bit/s]
+    bits_per_second: float  # all hexapods [bit/s]
+    utilisation: float  # bits_per_second / bitrate
+
+    @property
+    def update_time(self) -> float:
+        """Bus time of one hexapod update at 1 Mbit/s [s]."""
+        return self.bits_per_update / DEFAULT_BITRATE
+
+
+def update_bits() -> int:
+    """Bits of one hexapod update: six axis commands and the six statuses answering them."""
+    return AXIS_COUNT * (frame_bits(COMMAND_BYTES) + frame_bits(STATUS_BYTES))
+
+
+def bus_load(hexapods: int, update_rate: float, heartbeat_rate: float = 5.0,
+             bitrate: int = DEFAULT_BITRATE) -> BusLoad:
+    """Worst-case load of `hexapods` updated at `update_rate` [Hz], statuses at the same rate,
+    heartbeats of six controllers each at `heartbeat_rate` [Hz]."""
+    per_update = update_bits()
+    heartbeat = AXIS_COUNT * frame_bits(HEARTBEAT_BYTES) * heartbeat_rate
+    total = hexapods * (per_update * update_rate + heartbeat)
+    return BusLoad(per_update, heartbeat, total, total / bitrate)
+
+
+def max_update_rate(hexapods: int, utilisation: float = 1.0, heartbeat_rate: float = 5.0,
+                    bitrate: int = DEFAULT_BITRATE) -> float:
+    """Highest update rate [Hz] of each of `hexapods` hexapods sharing one bus at `utilisation` (0..1]."""
+    if hexapods < 1:
+        raise ValueError("at least one hexapod")
+    if not 0 < utilisation <= 1:
+        raise ValueError("utilisation must be in (0, 1]")
+    budget = bitrate * utilisation / hexapods - AXIS_COUNT * frame_bits(HEARTBEAT_BYTES) * heartbeat_rate
+    return max(0.0, budget / update_bits())
