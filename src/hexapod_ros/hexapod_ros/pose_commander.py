@@ -1,0 +1,252 @@
+"""The pose-command logic of one hexapod, without ROS: validate, plan, stream, estimate.
+
+`PoseCommander` is a small state machine driven by its caller's clock (seconds, any monotonic
+origin): `command()` validates a target and plans the move, `tick(now)` gives the actuator
+lengths to send at that instant, `measured(lengths, now)` turns the driver's measured lengths into
+a pose estimate and decides when a move is done. The rclpy node, and the surface's group nodes
+that host many hexapods in one process, are thin wrappers around it.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from hexapod_msgs_py.names import PoseStatus
+from hexapod_ros.config_loading import default_config_path, load_file, require
+from hexapod_ros.kinematics import Hexapod
+from hexapod_ros.rotations import quaternion_to_rpy
+from hexapod_ros.trajectory import MotionLimits, StraightMove, plan_straight_move
+
+
+class CommandRejected(ValueError):
+    """A pose command was refused before anything moved; the message is the reason."""
+
+
+@dataclass(frozen=True)
+class PoseCommandConfig:
+    """config/pose_command.yaml (SI units)."""
+
+    control_rate_hz: float = 50.0
+    max_linear_speed: float = 0.005
+    max_angular_speed: float = 0.02
+    max_linear_acceleration: float = 0.02
+    max_angular_acceleration: float = 0.08
+    quaternion_norm_tolerance: float = 0.01
+    reached_position_tolerance: float = 1e-5
+    reached_angle_tolerance: float = 1e-4
+    settle_timeout: float = 3.0
+    driver_timeout: float = 0.5
+    status_period: float = 1.0
+
+    def validate(self) -> None:
+        require(1.0 <= self.control_rate_hz <= 1000.0, f"control_rate_hz must be in [1, 1000], got {self.control_rate_hz}")
+        for name in ("max_linear_speed", "max_angular_speed", "max_linear_acceleration",
+                     "max_angular_acceleration", "quaternion_norm_tolerance", "reached_position_tolerance",
+                     "reached_angle_tolerance", "settle_timeout", "driver_timeout", "status_period"):
+            require(getattr(self, name) > 0, f"{name} must be > 0, got {getattr(self, name)}")
+        require(self.quaternion_norm_tolerance < 0.5, "quaternion_norm_tolerance must be < 0.5")
+
+    @classmethod
+    def from_yaml(cls, path: str | Path | None = None) -> "PoseCommandConfig":
+        return load_file(cls, path if path is not None else default_config_path("pose_command.yaml"))
+
+    @property
+    def motion_limits(self) -> MotionLimits:
+        return MotionLimits(self.max_linear_speed, self.max_angular_speed,
+                            self.max_linear_acceleration, self.max_angular_acceleration)
+
+    @property
+    def control_period(self) -> float:
+        return 1.0 / self.control_rate_hz
+
+
+def target_from_message(hexapod: Hexapod, position, quaternion, frame_id: str,
+                        quaternion_tolerance: float) -> np.ndarray:
+    """A PoseStamped's content -> (6,) target pose in the base frame, or CommandRejected.
+
+    `frame_id` must be the base frame (absolute) or the home frame (relative to home, whose axes
+    are those of the base). A quaternion within `quaternion_tolerance` of unit norm is normalised.
+    """
+    frames = hexapod.config.frames
+    position = np.asarray(position, dtype=float)
+    quaternion = np.asarray(quaternion, dtype=float)
+    if not np.isfinite(position).all():
+        raise CommandRejected(f"non-finite position {position.tolist()}")
+    if not np.isfinite(quaternion).all():
+        raise CommandRejected(f"non-finite orientation quaternion {quaternion.tolist()}")
+    norm = float(np.linalg.norm(quaternion))
+    if abs(norm - 1.0) > quaternion_tolerance:
+        raise CommandRejected(
+            f"orientation quaternion norm {norm:.6g} is far from 1 (tolerance {quaternion_tolerance:g})")
+    if frame_id == frames.base:
+        origin = np.zeros(3)
+    elif frame_id == frames.home:
+        origin = hexapod.home_pose[:3]
+    else:
+        raise CommandRejected(
+            f"frame_id {frame_id!r} is neither the base frame {frames.base!r} nor the home frame {frames.home!r}")
+    rpy = quaternion_to_rpy(quaternion / norm)
+    return np.concatenate([origin + position, rpy])
+
+
+def describe_pose(pose) -> str:
+    x, y, z, r, p, yw = pose
+    return (f"x={x * 1e3:.4f} mm y={y * 1e3:.4f} mm z={z * 1e3:.4f} mm "
+            f"roll={math.degrees(r):.4f} deg pitch={math.degrees(p):.4f} deg yaw={math.degrees(yw):.4f} deg")
+
+
+@dataclass
+class PoseCommander:
+    """One hexapod's pose-command state (see module doc). Times in seconds, poses (6,) [m, rad]."""
+
+    hexapod: Hexapod
+    config: PoseCommandConfig = field(default_factory=PoseCommandConfig)
+    state: str = PoseStatus.IDLE
+    reason: str = ""
+    target: np.ndarray | None = None
+    setpoint: np.ndarray | None = None  # the pose of the last leg command sent (or planned from)
+    estimate: np.ndarray | None = None  # the last forward-kinematics estimate from measurements
+    move: StraightMove | None = None
+    move_started: float = 0.0
+    last_measurement: float | None = None
+    _move_lengths: np.ndarray | None = None
+    _move_times: np.ndarray | None = None
+    _settle_deadline: float = math.inf
+
+    # ------------------------------------------------------------------ commands
+    def command(self, target: np.ndarray, now: float) -> StraightMove:
+        """Validate `target` (6,) and plan the move from where the platform is; raise CommandRejected.
+
+        Every sample of the move is inverse-solved and checked against the limits before the
+        move is accepted, so a path that leaves the workspace on the way is refused whole.
+        """
+        if self.state == PoseStatus.FAULT:
+            raise CommandRejected(f"in fault ({self.reason}); call recover first")
+        target = np.asarray(target, dtype=float)
+        violations = self.hexapod.check(target)
+        if violations:
+            raise CommandRejected("target outside the workspace: " + "; ".join(v.describe() for v in violations))
+        start = self.current_pose(now)
+        move = plan_straight_move(start, target, self.config.motion_limits)
+        times, poses = move.samples(self.config.control_period)
+        margins = self.hexapod.limit_margins(poses)
+        bad = np.flatnonzero((margins < 0).any(axis=1))
+        if bad.size:
+            k = int(bad[0])
+            first = self.hexapod.check(poses[k])
+            raise CommandRejected(
+                f"path leaves the workspace {times[k]:.3f} s into the move: "
+                + "; ".join(v.describe() for v in first))
+        self.move = move
+        self.move_started = now
+        self._settle_deadline = math.inf
+        self._move_times = times
+        self._move_lengths = self.hexapod.inverse(poses)
+        self.target = target
+        self.setpoint = start
+        self._set(PoseStatus.MOVING)
+        return move
+
+    def home(self, now: float) -> StraightMove:
+        """Move to the home pose."""
+        return self.command(self.hexapod.home_pose, now)
+
+    def stop(self, now: float) -> None:
+        """Halt now: no further leg command; the setpoint stays where the platform was sent."""
+        if self.move is not None:
+            self.setpoint = self._pose_at(now)
+        self.move = None
+        if self.state == PoseStatus.MOVING:
+            self._set(PoseStatus.STOPPED, "stopped by request")
+
+    def fault(self, reason: str) -> None:
+        """Enter FAULT (latched until `recover`): streaming stops at once."""
+        self.move = None
+        self._set(PoseStatus.FAULT, reason)
+
+    def recover(self) -> None:
+        """Leave FAULT; the next move is planned from the measured pose."""
+        if self.state == PoseStatus.FAULT:
+            self.setpoint = self.estimate
+            self._set(PoseStatus.IDLE)
+
+    def reject(self, reason: str) -> None:
+        """Record a rejected command (the motion already under way, if any, continues)."""
+        if self.state != PoseStatus.MOVING and self.state != PoseStatus.FAULT:
+            self._set(PoseStatus.REJECTED, reason)
+        else:
+            self.reason = reason
+
+    # ------------------------------------------------------------------ streaming
+    def current_pose(self, now: float) -> np.ndarray:
+        """Where the platform is commanded to be now (else measured, else home)."""
+        if self.move is not None:
+            return self._pose_at(now)
+        for pose in (self.setpoint, self.estimate):
+            if pose is not None:
+                return np.array(pose, dtype=float)
+        return self.hexapod.home_pose
+
+    def _pose_at(self, now: float) -> np.ndarray:
+        return self.move.at([now - self.move_started])[0]
+
+    def tick(self, now: float) -> np.ndarray | None:
+        """The (6,) actuator lengths [m] to send at `now`, or None when nothing is to be sent.
+
+        Lengths come from the pre-checked samples (the one at or just past `now`), so nothing
+        unchecked is ever sent. Also raises FAULT when the driver has gone silent mid-move.
+        """
+        if self.state == PoseStatus.MOVING and self.last_measurement is not None \
+                and now - self.last_measurement > self.config.driver_timeout:
+            self.fault(f"no joint_states from the driver for {now - self.last_measurement:.2f} s")
+            return None
+        if self.move is None:
+            if self.state == PoseStatus.MOVING:
+                self._check_settled(now)
+            return None
+        elapsed = now - self.move_started
+        k = int(np.searchsorted(self._move_times, elapsed - 1e-9))
+        if k >= self._move_times.size:
+            self.setpoint = self.move.target
+            self.move = None
+            self._settle_deadline = now + self.config.settle_timeout
+            return self._move_lengths[-1]
+        self.setpoint = self.move.at([self._move_times[k]])[0]
+        return self._move_lengths[k]
+
+    def _check_settled(self, now: float) -> None:
+        if self._reached():
+            self._set(PoseStatus.IDLE)
+        elif now > self._settle_deadline:
+            self.fault(f"target not reached within {self.config.settle_timeout:g} s after the last command")
+
+    def _reached(self) -> bool:
+        if self.estimate is None or self.target is None:
+            return False
+        err = np.abs(self.estimate - self.target)
+        return bool(err[:3].max() <= self.config.reached_position_tolerance
+                    and err[3:].max() <= self.config.reached_angle_tolerance)
+
+    # ------------------------------------------------------------------ measurements
+    def measured(self, lengths, now: float) -> np.ndarray | None:
+        """Measured (6,) lengths [m] -> pose estimate (6,), warm-started from the last one.
+
+        Returns None (and keeps the previous estimate) when the forward kinematics fails.
+        """
+        self.last_measurement = now
+        guess = self.estimate if self.estimate is not None else self.hexapod.home_pose
+        sol = self.hexapod.forward_solve(lengths, guess)
+        if not sol.ok[0]:
+            self.reason = f"pose estimate failed: {sol.reasons[0]}"
+            return None
+        self.estimate = sol.poses[0]
+        if self.state == PoseStatus.MOVING and self.move is None:
+            self._check_settled(now)
+        return self.estimate
+
+    def _set(self, state: str, reason: str = "") -> None:
+        self.state = state
+        self.reason = reason

@@ -1,0 +1,198 @@
+"""Pose-command logic without ROS: validation, straight-line planning within limits, streaming."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from hexapod_msgs_py.names import PoseStatus
+from hexapod_ros.kinematics import Hexapod
+from hexapod_ros.pose_commander import CommandRejected, PoseCommandConfig, PoseCommander, target_from_message
+from hexapod_ros.trajectory import MotionLimits, TrapezoidProfile, plan_straight_move
+
+HX = Hexapod()
+HOME = HX.home_pose
+CFG = PoseCommandConfig()
+UNIT_Q = [0.0, 0.0, 0.0, 1.0]
+
+
+def quat_z(angle):
+    return [0.0, 0.0, math.sin(angle / 2), math.cos(angle / 2)]
+
+
+# ------------------------------------------------------------------ message validation
+def test_base_frame_is_absolute_and_home_frame_is_relative_to_home():
+    absolute = target_from_message(HX, [0.001, 0, 0.251], UNIT_Q, "hexapod_base", 0.01)
+    np.testing.assert_allclose(absolute, [0.001, 0, 0.251, 0, 0, 0], atol=1e-15)
+    relative = target_from_message(HX, [0.001, 0, 0.001], quat_z(0.01), "hexapod_home", 0.01)
+    np.testing.assert_allclose(relative, [0.001, 0, 0.251, 0, 0, 0.01], atol=1e-15)
+
+
+def test_near_unit_quaternion_is_normalised_and_far_one_rejected():
+    q = np.array(quat_z(0.02)) * 1.005
+    target = target_from_message(HX, [0, 0, 0.25], q, "hexapod_base", 0.01)
+    assert target[5] == pytest.approx(0.02, abs=1e-12)
+    with pytest.raises(CommandRejected, match="quaternion norm 0.5 is far from 1"):
+        target_from_message(HX, [0, 0, 0.25], [0, 0, 0, 0.5], "hexapod_base", 0.01)
+    with pytest.raises(CommandRejected, match="quaternion norm 0 "):
+        target_from_message(HX, [0, 0, 0.25], [0, 0, 0, 0], "hexapod_base", 0.01)
+
+
+@pytest.mark.parametrize("position, quaternion, frame, needle", [
+    ([float("nan"), 0, 0.25], UNIT_Q, "hexapod_base", "non-finite position"),
+    ([0, 0, 0.25], [0, 0, float("inf"), 1], "hexapod_base", "non-finite orientation"),
+    ([0, 0, 0.25], UNIT_Q, "map", "frame_id 'map' is neither"),
+    ([0, 0, 0.25], UNIT_Q, "", "frame_id '' is neither"),
+])
+def test_bad_messages_are_rejected_with_their_reason(position, quaternion, frame, needle):
+    with pytest.raises(CommandRejected, match=needle):
+        target_from_message(HX, position, quaternion, frame, 0.01)
+
+
+# ------------------------------------------------------------------ planning
+def test_trapezoid_respects_rate_and_acceleration_and_reaches_one():
+    for rate, accel in ((0.5, 2.0), (5.0, 1.0)):  # cruising, and a triangle
+        prof = TrapezoidProfile.unit(rate, accel)
+        t = np.linspace(0, prof.duration, 20001)
+        s = prof(t)
+        dt = t[1] - t[0]
+        v = np.diff(s) / dt
+        a = np.diff(v) / dt
+        assert s[0] == 0 and s[-1] == pytest.approx(1, abs=1e-12)
+        assert v.max() <= rate * (1 + 1e-3) and v.min() >= -1e-9
+        assert np.abs(a).max() <= accel * (1 + 1e-2)
+
+
+def test_move_respects_linear_and_angular_limits_and_is_straight():
+    limits = MotionLimits(0.005, 0.02, 0.02, 0.08)
+    start = HOME
+    target = HOME + [0.01, -0.004, 0.002, 0.01, -0.02, 0.03]
+    move = plan_straight_move(start, target, limits)
+    t = np.linspace(0, move.duration, 20001)
+    poses = move.at(t)
+    dt = t[1] - t[0]
+    vel = np.diff(poses, axis=0) / dt
+    assert np.linalg.norm(vel[:, :3], axis=1).max() <= 0.005 * (1 + 1e-3)
+    assert np.linalg.norm(vel[:, 3:], axis=1).max() <= 0.02 * (1 + 1e-3)
+    acc = np.diff(vel, axis=0) / dt
+    assert np.linalg.norm(acc[:, :3], axis=1).max() <= 0.02 * (1 + 1e-2)
+    assert np.linalg.norm(acc[:, 3:], axis=1).max() <= 0.08 * (1 + 1e-2)
+    # every pose on the segment start -> target
+    direction = (target - start) / np.linalg.norm(target - start)
+    offsets = poses - start
+    np.testing.assert_allclose(offsets - np.outer(offsets @ direction, direction), 0, atol=1e-15)
+    np.testing.assert_allclose(poses[-1], target, atol=1e-15)
+    # the rotation (0.0374 rad at 0.02 rad/s) is slower than the translation (10.9 mm at 5 mm/s)
+    assert move.duration >= np.linalg.norm((target - start)[3:]) / 0.02
+
+
+# ------------------------------------------------------------------ the state machine
+def run_to_end(commander, start, dt=0.02):
+    """Tick until the stream ends; return the streamed lengths."""
+    sent, now = [], start
+    while commander.move is not None:
+        now += dt
+        out = commander.tick(now)
+        if out is not None:
+            sent.append(out)
+    return np.array(sent), now
+
+
+def test_stream_ends_on_the_target_lengths_and_every_sample_was_checked():
+    c = PoseCommander(HX, CFG)
+    target = HOME + [0.01, 0, 0, 0, 0, 0]
+    move = c.command(target, now=0.0)
+    assert c.state == PoseStatus.MOVING
+    sent, now = run_to_end(c, 0.0)
+    assert len(sent) == pytest.approx(move.duration / CFG.control_period, abs=2)
+    np.testing.assert_allclose(sent[-1], HX.inverse(target), atol=1e-15)
+    assert HX.within_limits(HX.forward(sent)).all()
+    # measured at the target -> idle
+    c.measured(HX.inverse(target), now)
+    assert c.state == PoseStatus.IDLE
+
+
+def test_out_of_workspace_target_is_rejected_and_nothing_is_streamed():
+    c = PoseCommander(HX, CFG)
+    with pytest.raises(CommandRejected, match=r"v1 vertical_stroke: \+30.0000 mm beyond \+-25.0000 mm by 5.0000 mm"):
+        c.command(HOME + [0, 0, 0.030, 0, 0, 0], 0.0)
+    assert c.move is None and c.tick(0.1) is None
+
+
+def _path_leaving_workspace():
+    """Two in-limit poses whose straight segment leaves the workspace (it is not convex: the
+    lower arm stroke |S_1 - B_1| >= l0 - 30 mm bounds a non-convex set). Found by a random search."""
+    a = HOME + [0.02164776, 0.02117083, -0.01633163, -0.01995618, 0.00313716, -0.05740025]
+    b = HOME + [0.02789598, -0.01187049, -0.00694972, -0.09268518, 0.04160278, -0.00283461]
+    assert HX.check(a) == [] and HX.check(b) == []
+    assert [(v.item, v.limit) for v in HX.check((a + b) / 2)] == [("h1", "horizontal_stroke")]
+    return a, b
+
+
+def test_a_path_that_leaves_the_workspace_on_the_way_is_rejected():
+    a, b = _path_leaving_workspace()
+    c = PoseCommander(HX, CFG)
+    c.setpoint = a
+    with pytest.raises(CommandRejected, match="path leaves the workspace .* s into the move"):
+        c.command(b, 0.0)
+    assert c.move is None
+
+
+def test_new_command_while_moving_replans_from_where_the_platform_is():
+    c = PoseCommander(HX, CFG)
+    c.command(HOME + [0.01, 0, 0, 0, 0, 0], 0.0)
+    for k in range(1, 26):
+        c.tick(k * 0.02)
+    where = c.current_pose(0.5)
+    assert 0 < where[0] < 0.01
+    move = c.command(HOME + [0, 0.005, 0, 0, 0, 0], 0.5)
+    np.testing.assert_allclose(move.start, where, atol=1e-15)
+    sent, _ = run_to_end(c, 0.5)
+    np.testing.assert_allclose(sent[-1], HX.inverse(HOME + [0, 0.005, 0, 0, 0, 0]), atol=1e-15)
+
+
+def test_stop_halts_the_stream_at_once():
+    c = PoseCommander(HX, CFG)
+    c.command(HOME + [0.01, 0, 0, 0, 0, 0], 0.0)
+    c.tick(0.2)
+    c.stop(0.3)
+    assert c.state == PoseStatus.STOPPED and c.tick(0.32) is None and c.tick(5.0) is None
+    assert 0 < c.setpoint[0] < 0.01
+
+
+def test_driver_silence_mid_move_faults_and_blocks_commands_until_recovered():
+    c = PoseCommander(HX, CFG)
+    c.measured(HX.home_lengths, 0.0)
+    c.command(HOME + [0.01, 0, 0, 0, 0, 0], 0.0)
+    assert c.tick(0.02) is not None
+    assert c.tick(0.02 + CFG.driver_timeout + 0.01) is None
+    assert c.state == PoseStatus.FAULT and "no joint_states" in c.reason
+    with pytest.raises(CommandRejected, match="in fault"):
+        c.command(HOME, 1.0)
+    c.recover()
+    assert c.state == PoseStatus.IDLE
+    c.measured(HX.home_lengths, 2.0)
+    c.command(HOME + [0.001, 0, 0, 0, 0, 0], 2.0)
+    assert c.state == PoseStatus.MOVING
+
+
+def test_target_never_reached_faults_after_the_settle_timeout():
+    c = PoseCommander(HX, CFG)
+    c.command(HOME + [0.002, 0, 0, 0, 0, 0], 0.0)
+    _, now = run_to_end(c, 0.0)
+    c.measured(HX.home_lengths, now)  # the platform never moved
+    c.tick(now + 0.1)
+    assert c.state == PoseStatus.MOVING
+    c.measured(HX.home_lengths, now + CFG.settle_timeout + 0.1)
+    assert c.state == PoseStatus.FAULT and "not reached" in c.reason
+
+
+def test_estimate_is_warm_started_and_survives_bad_lengths():
+    c = PoseCommander(HX, CFG)
+    pose = HOME + [0.003, -0.002, 0.001, 0.01, 0.0, -0.02]
+    est = c.measured(HX.inverse(pose), 0.0)
+    np.testing.assert_allclose(est, pose, atol=1e-12)
+    assert c.measured(HX.home_lengths * [1, 1, 1, 3, 0.1, 0.1], 0.1) is None
+    np.testing.assert_allclose(c.estimate, pose, atol=1e-12)
+    assert "pose estimate failed" in c.reason
