@@ -25,6 +25,7 @@ from hexapod_ros.protocol.ids import (  # noqa: F401
     MIN_HEXAPOD_ID,
     FrameId,
     Function,
+    check_hexapod_id,
     make_id,
     parse_id,
 )

@@ -1,0 +1,120 @@
+"""`hexapod-ros sim-driver`: the simulated stepper controllers as their own process, speaking
+SLCAN over a pseudo-terminal and/or socket://127.0.0.1:PORT; `hexapod-ros sim-driver-ctl`
+sends one fault-injection line to a running simulator's control socket (docs/driver.md)."""
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import signal
+import sys
+from pathlib import Path
+
+
+def parse_hexapod_ids(text: str) -> list[int]:
+    """'1', '1,3,5' or '1-8,12' -> sorted distinct ids."""
+    ids: set[int] = set()
+    for part in text.split(","):
+        part = part.strip()
+        if not part:
+            continue
+        if "-" in part:
+            low, high = (int(v) for v in part.split("-", 1))
+            ids.update(range(low, high + 1))
+        else:
+            ids.add(int(part))
+    if not ids:
+        raise argparse.ArgumentTypeError("at least one hexapod id")
+    return sorted(ids)
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "sim-driver", help="simulated stepper controllers behind an SLCAN pty or TCP endpoint",
+        description="Simulate the stepper controllers of one or more hexapods on one CAN bus. Prints the "
+                    "channel to open with python-can's slcan interface as the first line of stdout.")
+    p.add_argument("--hexapod-ids", type=parse_hexapod_ids, default=[1], metavar="IDS",
+                   help="hexapod ids served on this bus: '1', '1,2,3' or '1-8' (1..31; default 1)")
+    p.add_argument("--no-pty", dest="pty", action="store_false", help="do not open a pseudo-terminal")
+    p.add_argument("--tcp-port", type=int, default=None, metavar="PORT",
+                   help="also serve socket://127.0.0.1:PORT (0 = a free port); several hosts may connect")
+    p.add_argument("--link", type=Path, default=None, help="symlink to the pty at this stable path (restarts keep it)")
+    p.add_argument("--channel-file", type=Path, default=None,
+                   help="write the channel(s), one per line, to this file once ready")
+    p.add_argument("--control", type=Path, default=None, metavar="SOCKET",
+                   help="UNIX socket for run-time fault injection (line protocol, see docs/driver.md)")
+    p.add_argument("--status-rate", type=float, default=100.0, help="status frames per axis per second [Hz]")
+    p.add_argument("--heartbeat-rate", type=float, default=5.0, help="heartbeats per controller per second [Hz]")
+    p.add_argument("--hexapod-config", type=Path, default=None, help="hexapod.yaml for strokes and step")
+    p.add_argument("--max-speed", type=float, default=0.04, help="axis speed limit [m/s]")
+    p.add_argument("--acceleration", type=float, default=0.8, help="axis acceleration [m/s^2]")
+    p.add_argument("--home-speed", type=float, default=0.02, help="homing speed [m/s]")
+    p.add_argument("--switch-margin", type=float, default=0.0005,
+                   help="limit switches this far beyond the configured strokes [m]")
+    p.add_argument("--unhomed", action="store_true", help="controllers boot without a zero (need homing)")
+    p.add_argument("--fault", action="append", default=[], metavar="'KIND key=value ...'",
+                   help="inject a fault at start (same syntax as the control channel's 'fault' command)")
+    p.add_argument("--log-level", default="WARNING")
+    p.set_defaults(func=run_sim_driver)
+
+    c = subparsers.add_parser("sim-driver-ctl", help="send one fault-injection/control line to a running sim-driver")
+    c.add_argument("--control", type=Path, required=True, metavar="SOCKET")
+    c.add_argument("line", nargs="+", help="e.g. fault stall axis=v1 | clear all | state")
+    c.set_defaults(func=run_sim_driver_ctl)
+
+
+def _write_atomically(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def run_sim_driver(args) -> int:
+    import time
+
+    from hexapod_ros.geometry import HexapodConfig
+    from hexapod_ros.sim.bus import SimBus, default_axis_params
+    from hexapod_ros.sim.server import SlcanServer
+
+    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
+                        format="sim-driver %(levelname)s %(message)s")
+    config = HexapodConfig.from_yaml(args.hexapod_config)
+    step = config.step
+    params = default_axis_params(
+        vertical_stroke_steps=round(config.limits.vertical_stroke / step),
+        horizontal_stroke_steps=round(config.limits.horizontal_stroke / step),
+        switch_margin_steps=round(args.switch_margin / step),
+        max_speed=args.max_speed / step, acceleration=args.acceleration / step, home_speed=args.home_speed / step)
+    try:
+        bus = SimBus(args.hexapod_ids, params, status_rate=args.status_rate, heartbeat_rate=args.heartbeat_rate,
+                     homed=not args.unhomed, now=time.monotonic())
+    except ValueError as exc:
+        print(f"sim-driver: {exc}", file=sys.stderr)
+        return 2
+    for line in args.fault:
+        reply = bus.control(f"fault {line}", time.monotonic())
+        if not reply.startswith("ok"):
+            print(f"sim-driver: --fault {line!r}: {reply}", file=sys.stderr)
+            return 2
+    server = SlcanServer(bus, pty=args.pty, tcp_port=args.tcp_port, link=args.link, control_path=args.control)
+    signal.signal(signal.SIGINT, lambda *_: server.stop())
+    signal.signal(signal.SIGTERM, lambda *_: server.stop())
+    for channel in server.channels:
+        print(channel, flush=True)
+    if args.channel_file is not None:
+        _write_atomically(args.channel_file, "".join(f"{c}\n" for c in server.channels))
+    logging.getLogger("hexapod_ros.sim").info("serving hexapods %s on %s", args.hexapod_ids, server.channels)
+    server.run()
+    return 0
+
+
+def run_sim_driver_ctl(args) -> int:
+    from hexapod_ros.sim.server import send_control
+
+    try:
+        reply = send_control(args.control, " ".join(args.line))
+    except OSError as exc:
+        print(f"sim-driver-ctl: cannot reach {args.control}: {exc}", file=sys.stderr)
+        return 1
+    print(reply)
+    return 0 if reply.startswith("ok") else 1
