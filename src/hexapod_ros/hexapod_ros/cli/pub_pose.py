@@ -1,0 +1,59 @@
+"""`hexapod-ros pub-pose X Y Z [ROLL PITCH YAW]`: publish one pose command, for users without the ros2 CLI."""
+from __future__ import annotations
+
+import math
+import time
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("pub-pose", help="publish one geometry_msgs/PoseStamped on <namespace>/pose_cmd")
+    p.add_argument("values", nargs="+", type=float, metavar="X Y Z [ROLL PITCH YAW]",
+                   help="position [m] and optional roll, pitch, yaw [rad, or deg with --degrees]")
+    p.add_argument("--namespace", default="/hexapod", help="hexapod namespace (default /hexapod)")
+    p.add_argument("--frame", default="hexapod_base",
+                   help="frame_id: the base frame (absolute) or the home frame hexapod_home (relative); default hexapod_base")
+    p.add_argument("--degrees", action="store_true", help="angles in degrees")
+    p.add_argument("--wait", type=float, default=5.0, help="seconds to wait for the pose-command node (default 5)")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    if len(args.values) not in (3, 6):
+        print("pub-pose: give X Y Z or X Y Z ROLL PITCH YAW")
+        return 2
+    values = list(args.values) + [0.0] * (6 - len(args.values))
+    if args.degrees:
+        values[3:] = [math.radians(v) for v in values[3:]]
+    if not all(math.isfinite(v) for v in values):
+        print("pub-pose: every value must be finite")
+        return 2
+    import rclpy
+    from geometry_msgs.msg import PoseStamped
+
+    from hexapod_msgs_py.conversions import pose_to_stamped
+    from hexapod_msgs_py.names import Topics, join_topic
+    from hexapod_msgs_py.qos import COMMAND_QOS
+    from hexapod_ros.rotations import rpy_to_quaternion
+
+    rclpy.init()
+    node = rclpy.create_node("pub_pose")
+    try:
+        topic = join_topic(args.namespace, Topics.POSE_CMD)
+        pub = node.create_publisher(PoseStamped, topic, COMMAND_QOS)
+        deadline = time.monotonic() + args.wait
+        while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        if pub.get_subscription_count() == 0:
+            print(f"pub-pose: nobody subscribes {topic} (is the bringup running, in this ROS_DOMAIN_ID?)")
+            return 1
+        msg = pose_to_stamped(values[:3], rpy_to_quaternion(values[3:]), args.frame, node.get_clock().now().to_msg())
+        pub.publish(msg)
+        # give the reliable writer a moment to deliver before the node goes away
+        end = time.monotonic() + 0.5
+        while time.monotonic() < end:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        print(f"published on {topic}: position {values[:3]} m, rpy {values[3:]} rad, frame {args.frame}")
+        return 0
+    finally:
+        node.destroy_node()
+        rclpy.shutdown()
