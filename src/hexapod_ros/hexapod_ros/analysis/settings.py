@@ -1,0 +1,208 @@
+"""Typed settings of `hexapod-ros analyze` (config/analysis.yaml), one frozen dataclass per study.
+
+SI units throughout (m, rad, kg, N, Pa, Hz), except keys ending in `_deg` (degrees). Every
+dimension of the finite-element model is here, so that a changed prototype is a YAML edit.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from hexapod_ros.config_loading import default_config_path, load_file, require
+
+
+@dataclass(frozen=True)
+class InverseSettings:
+    """Section 2: one-DOF scans over the paper's ranges (section 3.4.1)."""
+
+    samples_per_scan: int = 85
+    translation_xy: tuple[float, ...] = (-0.020, 0.020)  # [m]
+    translation_z: tuple[float, ...] = (-0.010, 0.011)  # [m]
+    rotation_deg: tuple[float, ...] = (-2.86, 2.86)  # [deg], each of roll, pitch, yaw
+    random_poses: int = 5000  # poses inside the paper's box, for zeros "at every pose"
+
+    def validate(self) -> None:
+        require(self.samples_per_scan >= 5, "inverse.samples_per_scan must be >= 5")
+        for name in ("translation_xy", "translation_z", "rotation_deg"):
+            pair = getattr(self, name)
+            require(len(pair) == 2 and pair[0] < pair[1], f"inverse.{name} must be [low, high], got {list(pair)}")
+        require(self.random_poses >= 10, "inverse.random_poses must be >= 10")
+
+
+@dataclass(frozen=True)
+class ForwardSettings:
+    """Section 3: exact forward against the linear approximation, and assembly modes."""
+
+    random_poses: int = 20000
+    max_iterations: int = 12  # chord iterations of the linear approximation studied
+    assembly_mode_poses: int = 150  # poses (all six DOF random in the paper's box) solved completely
+
+    def validate(self) -> None:
+        require(self.random_poses >= 10, "forward.random_poses must be >= 10")
+        require(1 <= self.max_iterations <= 50, "forward.max_iterations must be in 1..50")
+        require(self.assembly_mode_poses >= 1, "forward.assembly_mode_poses must be >= 1")
+
+
+@dataclass(frozen=True)
+class LinearitySettings:
+    """Section 4: each single actuator scanned over a stroke (section 3.5)."""
+
+    stroke: tuple[float, ...] = (0.0, 0.011)  # [m] from home
+    samples: int = 111
+
+    def validate(self) -> None:
+        require(len(self.stroke) == 2 and self.stroke[1] > self.stroke[0], "linearity.stroke must be [low, high]")
+        require(self.samples >= 5, "linearity.samples must be >= 5")
+
+
+@dataclass(frozen=True)
+class ErrorSettings:
+    """Section 5: Monte Carlo of actuator errors (section 3.6) and of step quantisation."""
+
+    samples: int = 200000
+    actuator_error: float = 5.0e-6  # [m] half-width of the uniform error of each actuator
+    quantisation_samples: int = 100000  # random target poses rounded to whole steps
+    spot_points: int = 4000  # points drawn per spot diagram (all samples enter the statistics)
+
+    def validate(self) -> None:
+        require(self.samples >= 1000, "error.samples must be >= 1000")
+        require(self.quantisation_samples >= 1000, "error.quantisation_samples must be >= 1000")
+        require(self.actuator_error > 0, "error.actuator_error must be > 0 m")
+
+
+@dataclass(frozen=True)
+class WorkspaceSettings:
+    """Section 6: slices of the reachable set under all limits, and conditioning over them."""
+
+    grid: int = 121  # points per axis of each slice
+    translation_span: float = 0.040  # [m] half-width of the translation slices
+    rotation_span_deg: float = 12.0  # [deg] half-width of the rotation slices
+    random_poses: int = 20000  # 6-D samples of the paper's box for conditioning statistics
+
+    def validate(self) -> None:
+        require(self.grid >= 11, "workspace.grid must be >= 11")
+        require(self.translation_span > 0 and self.rotation_span_deg > 0, "workspace spans must be > 0")
+
+
+@dataclass(frozen=True)
+class Material:
+    """Isotropic linear elastic material: E [Pa], G [Pa], density [kg/m^3]."""
+
+    youngs_modulus: float
+    shear_modulus: float
+    density: float
+
+    def validate(self) -> None:
+        require(self.youngs_modulus > 0 and self.shear_modulus > 0 and self.density > 0,
+                "material constants must be > 0")
+
+
+#: Handbook values, used when the YAML names no materials.
+DEFAULT_MATERIALS: dict[str, Material] = {
+    "steel": Material(2.10e11, 8.1e10, 7850.0),
+    "aluminium": Material(7.0e10, 2.6e10, 2700.0),
+}
+
+
+@dataclass(frozen=True)
+class MemberSection:
+    """A circular tube (wall_thickness 0 = solid bar) of a named material [m].
+
+    axial_stiffness [N/m], when given, replaces the tube's EA/L for the member as a whole: an
+    actuator is a screw, nut and housing in series, far softer axially than its housing tube.
+    """
+
+    material: str
+    outer_diameter: float
+    wall_thickness: float = 0.0
+    axial_stiffness: float | None = None
+
+    def validate(self) -> None:
+        require(self.outer_diameter > 0, "outer_diameter must be > 0 m")
+        require(0 <= self.wall_thickness <= self.outer_diameter / 2, "wall_thickness must be in [0, D/2]")
+        require(self.axial_stiffness is None or self.axial_stiffness > 0, "axial_stiffness must be > 0 N/m")
+
+
+@dataclass(frozen=True)
+class ModalSettings:
+    """Section 7: the beam finite-element model of the hexapod (paper section 3.3, Fig. 5-6).
+
+    Node positions come from the hexapod geometry (config/hexapod.yaml) at home. Lumped masses
+    [kg] sit at the platform centre (panel or mirror), at each arm root (the horizontal
+    actuator's motor, carried by the cylindrical pair) and at each spherical joint.
+    """
+
+    modes: int = 4
+    elements_per_member: int = 6
+    materials: dict[str, Material] = field(default_factory=lambda: dict(DEFAULT_MATERIALS))
+    vertical_actuator: MemberSection = MemberSection("steel", 0.030, 0.003, 2.0e7)
+    horizontal_actuator: MemberSection = MemberSection("steel", 0.016, 0.002, 1.0e7)
+    platform: MemberSection = MemberSection("aluminium", 0.040, 0.004)
+    platform_mass: float = 3.0  # [kg] panel or mirror on the platform, lumped at its centre
+    platform_rotary_inertia: tuple[float, ...] = (0.03, 0.03, 0.06)  # [kg m^2] about x, y, z
+    arm_root_mass: float = 0.4  # [kg] horizontal actuator motor at the cylindrical pair
+    joint_mass: float = 0.05  # [kg] each spherical joint
+    mode_shape_scale: float = 0.05  # [m] largest displacement drawn in the mode-shape figures
+
+    def validate(self) -> None:
+        require(1 <= self.modes <= 12, "modal.modes must be in 1..12")
+        require(1 <= self.elements_per_member <= 40, "modal.elements_per_member must be in 1..40")
+        for name in ("vertical_actuator", "horizontal_actuator", "platform"):
+            sec = getattr(self, name)
+            require(sec.material in self.materials, f"modal.{name}.material {sec.material!r} is not in modal.materials")
+        require(len(self.platform_rotary_inertia) == 3, "modal.platform_rotary_inertia must be [Ixx, Iyy, Izz]")
+        require(self.platform_mass >= 0 and self.arm_root_mass >= 0 and self.joint_mass >= 0,
+                "lumped masses must be >= 0 kg")
+
+
+@dataclass(frozen=True)
+class SurfaceSettings:
+    """Section 8: actuator counts of the 30 m dish and the Ruze sensitivity (paper section 5)."""
+
+    wavelength: float = 0.003  # [m] observing wavelength of the efficiency table (100 GHz)
+    panel_errors: tuple[float, ...] = (10e-6, 25e-6, 50e-6, 100e-6, 200e-6, 500e-6)  # [m] RMS size
+    panel_count_hint: int = 438  # the paper's example; used only when no layout module exists
+
+    def validate(self) -> None:
+        require(self.wavelength > 0, "surface.wavelength must be > 0 m")
+        require(len(self.panel_errors) >= 1 and all(e > 0 for e in self.panel_errors),
+                "surface.panel_errors must be positive")
+
+
+@dataclass(frozen=True)
+class CableMeshSettings:
+    """Section 9: the cable-mesh prototype (paper section 6, Fig. 16-19)."""
+
+    rings: int = 3  # hexagonal patch of 6 rings^2 triangles on 3 rings^2 + 3 rings + 1 nodes
+    side_length: float = 0.300  # [m] equilateral panel side
+    normal_amplitude: float = 0.015  # [m] node displacement uniform in +-, normal to the mesh
+    in_plane_amplitude: float = 0.0003  # [m] uniform in +- along each in-plane axis
+    swaying_arm_length: float = 0.030  # [m] node arm radius, to express in-plane offsets as sway angles
+    panel_youngs_modulus: float = 7.0e10  # [Pa] panel material, for the stress of the rigid comparison
+    trials: int = 200  # random displacement sets
+
+    def validate(self) -> None:
+        require(self.rings >= 1, "cable_mesh.rings must be >= 1")
+        require(self.side_length > 0, "cable_mesh.side_length must be > 0 m")
+        require(self.trials >= 1, "cable_mesh.trials must be >= 1")
+
+
+@dataclass(frozen=True)
+class AnalysisSettings:
+    """Everything config/analysis.yaml holds."""
+
+    seed: int = 20100907
+    hexapod_config: str | None = None  # path of a hexapod YAML; None = the packaged default
+    inverse: InverseSettings = field(default_factory=InverseSettings)
+    forward: ForwardSettings = field(default_factory=ForwardSettings)
+    linearity: LinearitySettings = field(default_factory=LinearitySettings)
+    error: ErrorSettings = field(default_factory=ErrorSettings)
+    workspace: WorkspaceSettings = field(default_factory=WorkspaceSettings)
+    modal: ModalSettings = field(default_factory=ModalSettings)
+    surface: SurfaceSettings = field(default_factory=SurfaceSettings)
+    cable_mesh: CableMeshSettings = field(default_factory=CableMeshSettings)
+
+    @classmethod
+    def from_yaml(cls, path: str | Path | None = None) -> "AnalysisSettings":
+        """Load `path`, or the packaged default config/analysis.yaml."""
+        return load_file(cls, path if path is not None else default_config_path("analysis.yaml"))
