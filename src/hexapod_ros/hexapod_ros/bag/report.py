@@ -1,0 +1,304 @@
+"""`bag report`: plots a person would rather look at than read, from a bag, offline.
+
+- commanded (leg_cmd) vs measured (joint_states) actuator lengths per hexapod namespace [mm]
+- pose error: measured pose against the last commanded pose, position [um] and angle [mrad]
+- surface RMS and efficiency over time (numeric fields or diagnostic values named *rms* /
+  *efficiency* on /surface/... topics or /diagnostics)
+- faults on a time line (status topics in state fault/rejected, diagnostics at WARN or worse)
+
+Payloads are decoded with the schema text stored in the bag (hexapod_ros.bag.cdr), so no ROS
+installation is needed. matplotlib runs with the Agg backend (files only, no display).
+"""
+from __future__ import annotations
+
+import html
+import math
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from hexapod_ros.bag.cdr import CdrError, MessageDecoder
+from hexapod_ros.bag.info import bag_info
+from hexapod_ros.bag.rosbag2_bag import Bag
+
+FAULT_STATES = {"fault", "rejected"}
+DIAGNOSTIC_LEVELS = {0: "OK", 1: "WARN", 2: "ERROR", 3: "STALE"}
+MAX_NAMESPACES_PLOTTED = 6
+
+
+@dataclass
+class ReportData:
+    """Time series pulled out of a bag; times in s since the bag's start."""
+
+    commanded: dict[str, dict[str, list[tuple[float, float]]]] = field(default_factory=lambda: defaultdict(lambda: defaultdict(list)))
+    measured: dict[str, dict[str, list[tuple[float, float]]]] = field(default_factory=lambda: defaultdict(lambda: defaultdict(list)))
+    pose_cmd: dict[str, list[tuple[float, tuple]]] = field(default_factory=lambda: defaultdict(list))
+    pose: dict[str, list[tuple[float, tuple]]] = field(default_factory=lambda: defaultdict(list))
+    surface: dict[str, list[tuple[float, float]]] = field(default_factory=lambda: defaultdict(list))
+    faults: list[tuple[float, str, str, str]] = field(default_factory=list)  # t, source, severity, text
+    undecodable: dict[str, str] = field(default_factory=dict)
+
+
+def _namespace(topic: str) -> str:
+    return topic.rsplit("/", 1)[0] or "/"
+
+
+def _pose_tuple(msg: dict) -> tuple:
+    p, o = msg["pose"]["position"], msg["pose"]["orientation"]
+    return (p["x"], p["y"], p["z"], o["x"], o["y"], o["z"], o["w"])
+
+
+def _walk_numbers(value, prefix: str, out: dict[str, float]) -> None:
+    """Numeric leaves of a decoded message (and KeyValue pairs with numeric values) by path."""
+    if isinstance(value, dict):
+        if set(value) == {"key", "value"} and isinstance(value["key"], str):
+            try:
+                out[value["key"]] = float(value["value"])
+            except (TypeError, ValueError):
+                pass
+            return
+        for k, v in value.items():
+            _walk_numbers(v, f"{prefix}.{k}" if prefix else k, out)
+    elif isinstance(value, list):
+        if value and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+            return  # arrays of samples are not a scalar series
+        for item in value:
+            _walk_numbers(item, prefix, out)
+    elif isinstance(value, (int, float)) and not isinstance(value, bool):
+        out[prefix] = float(value)
+
+
+def _surface_values(msg: dict) -> dict[str, float]:
+    numbers: dict[str, float] = {}
+    _walk_numbers(msg, "", numbers)
+    out = {}
+    for key, v in numbers.items():
+        leaf = key.rsplit(".", 1)[-1].lower()
+        if ("rms" in leaf or "efficiency" in leaf) and math.isfinite(v):
+            out[leaf] = v
+    return out
+
+
+def collect(bag: Bag) -> ReportData:
+    """Decode the topics the report plots; topics it cannot decode are listed, not fatal."""
+    data = ReportData()
+    start = bag.metadata.starting_time
+    decoders: dict[str, MessageDecoder | None] = {}
+    interesting = {}
+    for name, info in bag.topics.items():
+        leaf = name.rsplit("/", 1)[-1]
+        if (leaf in ("leg_cmd", "joint_states", "pose_cmd", "pose", "status", "driver_status")
+                or name == "/diagnostics" or (name.startswith("/surface") and "surface_state" in leaf)):
+            interesting[name] = info.type
+    for name in interesting:
+        try:
+            _, text = bag.schema_text(name)
+            decoders[name] = MessageDecoder(interesting[name], text)
+        except (CdrError, Exception) as exc:  # noqa: BLE001 - any schema problem: skip that topic
+            decoders[name] = None
+            data.undecodable[name] = str(exc)
+    for m in bag.messages(set(interesting)):
+        decoder = decoders.get(m.topic)
+        if decoder is None:
+            continue
+        try:
+            msg = decoder.decode(m.data)
+        except CdrError as exc:
+            data.undecodable.setdefault(m.topic, str(exc))
+            continue
+        t = (m.log_time - start) / 1e9
+        leaf = m.topic.rsplit("/", 1)[-1]
+        ns = _namespace(m.topic)
+        try:
+            if leaf in ("leg_cmd", "joint_states") and "position" in msg:
+                target = data.commanded if leaf == "leg_cmd" else data.measured
+                for joint, position in zip(msg.get("name", []), msg["position"]):
+                    target[ns][joint].append((t, position))
+            elif leaf in ("pose_cmd", "pose") and "pose" in msg:
+                (data.pose_cmd if leaf == "pose_cmd" else data.pose)[ns].append((t, _pose_tuple(msg)))
+            elif leaf in ("status", "driver_status") and "message" in msg:
+                level = int(msg.get("level", 0))
+                if msg["message"] in FAULT_STATES or level >= 2:
+                    reason = next((kv["value"] for kv in msg.get("values", []) if kv.get("key") == "reason"), "")
+                    data.faults.append((t, m.topic, "ERROR" if level >= 2 or msg["message"] == "fault" else "WARN",
+                                        f"{msg['message']} {reason}".strip()))
+            elif m.topic == "/diagnostics" and "status" in msg:
+                for status in msg["status"]:
+                    level = int(status.get("level", 0))
+                    if level >= 1:
+                        data.faults.append((t, status.get("name", "?"), DIAGNOSTIC_LEVELS.get(level, str(level)),
+                                            status.get("message", "")))
+                    for key, v in _surface_values(status).items():
+                        data.surface[key].append((t, v))
+            elif "surface_state" in leaf:
+                for key, v in _surface_values(msg).items():
+                    data.surface[key].append((t, v))
+        except (KeyError, TypeError, ValueError) as exc:
+            data.undecodable.setdefault(m.topic, f"unexpected message layout: {exc}")
+    return data
+
+
+def _quaternion_angle(a: tuple, b: tuple) -> float:
+    """Angle [rad] of the rotation between unit quaternions a and b (x, y, z, w)."""
+    dot = abs(sum(x * y for x, y in zip(a, b)))
+    na = math.sqrt(sum(x * x for x in a)) or 1.0
+    nb = math.sqrt(sum(x * x for x in b)) or 1.0
+    return 2.0 * math.acos(min(1.0, dot / (na * nb)))
+
+
+def pose_errors(commands: list[tuple[float, tuple]], poses: list[tuple[float, tuple]]) -> list[tuple[float, float, float]]:
+    """(t, position error [m], angle error [rad]) of each pose against the last command at or
+    before it (poses before the first command are skipped)."""
+    out = []
+    i = -1
+    for t, pose in poses:
+        while i + 1 < len(commands) and commands[i + 1][0] <= t:
+            i += 1
+        if i < 0:
+            continue
+        cmd = commands[i][1]
+        position_error = math.dist(pose[:3], cmd[:3])
+        out.append((t, position_error, _quaternion_angle(pose[3:], cmd[3:])))
+    return out
+
+
+@dataclass
+class ReportResult:
+    html: Path
+    images: list[Path]
+    notes: list[str]
+
+
+def write_report(bag_path: str | Path, out_dir: str | Path) -> ReportResult:
+    """Write PNG plots and `index.html` for the bag at `bag_path` into `out_dir`."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    bag = Bag(bag_path)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    data = collect(bag)
+    images: list[tuple[Path, str]] = []
+    notes: list[str] = []
+
+    namespaces = sorted(set(data.commanded) | set(data.measured))
+    for ns in namespaces[:MAX_NAMESPACES_PLOTTED]:
+        joints = sorted(set(data.commanded.get(ns, {})) | set(data.measured.get(ns, {})))
+        rows = max(1, math.ceil(len(joints) / 2))
+        fig, axes = plt.subplots(rows, 2, figsize=(11, 2.4 * rows), sharex=True, squeeze=False)
+        for ax, joint in zip(axes.flat, joints):
+            for series, label, style in ((data.commanded[ns].get(joint, []), "commanded", "-"),
+                                         (data.measured[ns].get(joint, []), "measured", "--")):
+                if series:
+                    ax.plot([s[0] for s in series], [s[1] * 1e3 for s in series], style, label=label)
+            ax.set_title(joint)
+            ax.set_ylabel("length [mm]")
+            ax.grid(True, alpha=0.3)
+            ax.legend(loc="best", fontsize=8)
+        for ax in axes.flat[len(joints):]:
+            ax.set_visible(False)
+        for ax in axes[-1]:
+            ax.set_xlabel("time since bag start [s]")
+        fig.suptitle(f"Actuators of {ns}: commanded vs measured")
+        fig.tight_layout()
+        path = out / f"actuators_{ns.strip('/').replace('/', '_') or 'root'}.png"
+        fig.savefig(path, dpi=90)
+        plt.close(fig)
+        images.append((path, f"Commanded (leg_cmd) and measured (joint_states) actuator lengths of {ns}."))
+    if len(namespaces) > MAX_NAMESPACES_PLOTTED:
+        notes.append(f"actuator plots drawn for the first {MAX_NAMESPACES_PLOTTED} of {len(namespaces)} namespaces")
+    if not namespaces:
+        notes.append("no leg_cmd / joint_states in this bag: no actuator plot")
+
+    pose_namespaces = sorted(ns for ns in data.pose if ns in data.pose_cmd)
+    if pose_namespaces:
+        fig, (ax_p, ax_a) = plt.subplots(2, 1, figsize=(11, 6), sharex=True)
+        for ns in pose_namespaces[:MAX_NAMESPACES_PLOTTED]:
+            errors = pose_errors(data.pose_cmd[ns], data.pose[ns])
+            ax_p.plot([e[0] for e in errors], [e[1] * 1e6 for e in errors], label=ns)
+            ax_a.plot([e[0] for e in errors], [e[2] * 1e3 for e in errors], label=ns)
+        ax_p.set_ylabel("position error [um]")
+        ax_a.set_ylabel("angle error [mrad]")
+        ax_a.set_xlabel("time since bag start [s]")
+        for ax in (ax_p, ax_a):
+            ax.grid(True, alpha=0.3)
+            ax.legend(loc="best", fontsize=8)
+        fig.suptitle("Pose error: measured pose against the last commanded pose")
+        fig.tight_layout()
+        path = out / "pose_error.png"
+        fig.savefig(path, dpi=90)
+        plt.close(fig)
+        images.append((path, "Distance and rotation angle between the estimated pose and the last pose command."))
+    else:
+        notes.append("no pose_cmd with pose in the same namespace: no pose error plot")
+
+    if data.surface:
+        keys = sorted(data.surface)
+        fig, axes = plt.subplots(len(keys), 1, figsize=(11, 2.6 * len(keys)), sharex=True, squeeze=False)
+        for ax, key in zip(axes.flat, keys):
+            series = data.surface[key]
+            ax.plot([s[0] for s in series], [s[1] for s in series])
+            ax.set_ylabel(key)
+            ax.grid(True, alpha=0.3)
+        axes.flat[-1].set_xlabel("time since bag start [s]")
+        fig.suptitle("Surface RMS and efficiency")
+        fig.tight_layout()
+        path = out / "surface.png"
+        fig.savefig(path, dpi=90)
+        plt.close(fig)
+        images.append((path, "Surface figures over time, as published by the surface manager."))
+    else:
+        notes.append("no surface RMS / efficiency values in this bag: no surface plot")
+
+    fig, ax = plt.subplots(figsize=(11, 3.5))
+    if data.faults:
+        sources = sorted({f[1] for f in data.faults})
+        colours = {"WARN": "tab:orange", "ERROR": "tab:red", "STALE": "tab:gray"}
+        for severity, colour in colours.items():
+            points = [(f[0], sources.index(f[1])) for f in data.faults if f[2] == severity]
+            if points:
+                ax.scatter([p[0] for p in points], [p[1] for p in points], c=colour, label=severity, marker="|", s=300)
+        ax.set_yticks(range(len(sources)))
+        ax.set_yticklabels(sources, fontsize=8)
+        ax.legend(loc="best", fontsize=8)
+    else:
+        ax.text(0.5, 0.5, "no faults recorded", ha="center", va="center", transform=ax.transAxes)
+        ax.set_yticks([])
+    duration = bag.metadata.duration / 1e9
+    ax.set_xlim(0, max(duration, 1e-3))
+    ax.set_xlabel("time since bag start [s]")
+    ax.set_title("Faults and warnings")
+    ax.grid(True, axis="x", alpha=0.3)
+    fig.tight_layout()
+    path = out / "faults.png"
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    images.append((path, f"{len(data.faults)} fault/warning event(s) from status topics and /diagnostics."))
+
+    for topic, reason in sorted(data.undecodable.items()):
+        notes.append(f"{topic}: not decoded ({reason})")
+    info = bag_info(bag)
+    rows = "\n".join(
+        f"<tr><td>{html.escape(t['name'])}</td><td>{html.escape(t['type'])}</td><td>{t['count']}</td></tr>"
+        for t in info["topics"])
+    figures = "\n".join(
+        f'<figure><img src="{html.escape(p.name)}" alt="{html.escape(p.stem)}"><figcaption>{html.escape(c)}</figcaption></figure>'
+        for p, c in images)
+    note_items = "".join(f"<li>{html.escape(n)}</li>" for n in notes + bag.problems)
+    page = f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>Bag report: {html.escape(bag.path.name)}</title>
+<style>body{{font-family:sans-serif;max-width:1100px;margin:auto}}img{{max-width:100%}}
+table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:2px 8px}}</style></head>
+<body><h1>Bag report: {html.escape(bag.path.name)}</h1>
+<p>{info['message_count']} messages over {info['duration'] / 1e9:.3f} s in {len(info['files'])} file(s).</p>
+{figures}
+<h2>Topics</h2><table><tr><th>topic</th><th>type</th><th>messages</th></tr>
+{rows}</table>
+{f'<h2>Notes</h2><ul>{note_items}</ul>' if note_items else ''}
+</body></html>
+"""
+    html_path = out / "index.html"
+    html_path.write_text(page, encoding="utf-8")
+    return ReportResult(html_path, [p for p, _ in images], notes)
