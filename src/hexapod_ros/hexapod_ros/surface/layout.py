@@ -8,7 +8,8 @@ different master:
   three masters on alternate edges and every master has six slaves around it (Fig. 15 right);
 - triangular pattern: the node is at a shared corner of the tiling; the interior pattern starts
   with one triangle in six as a master (every tiling corner on exactly one master, 12 slaves
-  around each, Fig. 15 left).
+  around each, Fig. 15 left); the three slaves sharing an edge with a master then reach only
+  two different masters, so more triangles are promoted until each reaches three.
 At the rim and around the central hole some slaves lack masters; `edge_policy` either promotes
 slaves to masters (greedily, the one that completes the most supports first) until every slave
 has three, or drops the unsupported slaves.
@@ -71,6 +72,11 @@ class LayoutConfig:
         require(self.lattice_origin in ("vertex", "panel"), "lattice_origin must be vertex or panel")
         require(self.edge_policy in ("promote", "drop"), "edge_policy must be promote or drop")
         require(self.hexapod_home_height > 0, "hexapod_home_height must be > 0 m")
+        # In the paper's triangular pattern (every tiling corner on one master, 12 slaves around
+        # each) the three slaves sharing an edge with a master reach only two different masters;
+        # dropping them would empty the surface, so that pattern promotes instead.
+        require(self.pattern == "hexagonal" or self.edge_policy == "promote",
+                "the triangular pattern needs edge_policy: promote (edge-sharing slaves reach only two masters)")
 
     @classmethod
     def from_yaml(cls, path: str | Path | None = None) -> "LayoutConfig":
@@ -312,7 +318,8 @@ def _best_triple(candidates, is_master, nodes_xy):
         if len({c[0] for c in triple}) < 3 or len({c[1] for c in triple}) < 3:
             continue
         p = np.array([nodes_xy[c[1]] for c in triple])
-        area = 0.5 * abs(np.cross(p[1] - p[0], p[2] - p[0]))
+        u, v = p[1] - p[0], p[2] - p[0]
+        area = 0.5 * abs(u[0] * v[1] - u[1] * v[0])
         if area > best_area + 1e-12:
             best, best_area = triple, area
     return best
