@@ -389,8 +389,9 @@ class SurfaceModel:
         cols = (6 * np.flatnonzero(free)[:, None] + np.arange(6)).ravel()
         a = self._weighted[:, cols].tocsc()
         h = (a.T @ a).tocsc()
-        scale = h.diagonal().mean() if h.shape[0] else 1.0
-        h = h + sp.identity(h.shape[0], format="csc") * (self.config.regularisation * scale)
+        # relative to each diagonal entry: the twist weight is ~1e-7 of the piston one, so a
+        # uniform term would bias the lightly weighted coordinates
+        h = h + sp.diags(h.diagonal() * self.config.regularisation, format="csc")
         entry = (cols, a, spla.splu(h) if h.shape[0] else None)
         self._factors[fixed_key] = entry
         if len(self._factors) > 8:
