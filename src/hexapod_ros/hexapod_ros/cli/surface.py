@@ -1,0 +1,172 @@
+"""`hexapod-ros surface ...`: the active surface's layout, fit and elevation sweep (core only)."""
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+from hexapod_ros.config_loading import ConfigError
+from hexapod_ros.surface.config import SurfaceConfig
+from hexapod_ros.surface.layout import MASTER, generate_layout, load_layout, save_layout
+from hexapod_ros.surface.model import RIGID_ERROR_NAMES, SurfaceModel
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("surface", help="the master-slave active surface: layout, fit, elevation sweep")
+    sub = p.add_subparsers(dest="surface_command", metavar="SUBCOMMAND")
+
+    lay = sub.add_parser("layout", help="print the panel layout (counts against the paper, or every panel as JSON)")
+    _common(lay)
+    lay.add_argument("--json", action="store_true", help="one JSON object: counts, and per panel id, role, centre, "
+                     "corners, and for a slave its three masters and node points")
+    lay.add_argument("--save", metavar="PATH", help="also write the layout (.json, .yaml or .csv)")
+    lay.set_defaults(func=run_layout)
+
+    fit = sub.add_parser("fit", help="master corrections for an elevation (and optional Zernike shape / random errors)")
+    _common(fit)
+    fit.add_argument("--elevation", type=float, default=None, metavar="DEG", help="gravity table elevation [deg]")
+    fit.add_argument("--zernike", action="append", default=[], metavar="J=VALUE",
+                     help="commanded Zernike mode (Noll J, coefficient [m]); repeatable")
+    fit.add_argument("--random-errors", type=float, default=0.0, metavar="M",
+                     help="add seeded random per-panel errors of this piston RMS [m] (tip/tilt in rad alike, "
+                          "in-plane x4), as a stand-in for a holography map")
+    fit.add_argument("--seed", type=int, default=0)
+    fit.add_argument("--json", action="store_true", help="JSON, with every master's pose and panel's errors")
+    fit.set_defaults(func=run_fit)
+
+    sweep = sub.add_parser("sweep", help="RMS and efficiency against elevation, before and after correction")
+    _common(sweep)
+    sweep.add_argument("--start", type=float, default=0.0, metavar="DEG")
+    sweep.add_argument("--stop", type=float, default=90.0, metavar="DEG")
+    sweep.add_argument("--step", type=float, default=15.0, metavar="DEG")
+    sweep.add_argument("--json", action="store_true")
+    sweep.set_defaults(func=run_sweep)
+    p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", metavar="PATH", default=None, help="surface YAML (default: the packaged config/surface.yaml)")
+    p.add_argument("--layout", metavar="PATH", default=None, help="a saved layout file instead of the configured one")
+
+
+def _load(args):
+    cfg = SurfaceConfig.from_yaml(args.config)
+    if args.layout:
+        layout = load_layout(args.layout)
+    elif cfg.layout_file:
+        layout = load_layout(cfg.resolve(cfg.layout_file))
+    else:
+        layout = generate_layout(cfg.layout)
+    return cfg, layout
+
+
+def _round(values, digits: int = 9):
+    return np.round(np.asarray(values, dtype=float), digits).tolist()
+
+
+def run_layout(args) -> int:
+    try:
+        cfg, layout = _load(args)
+    except (ConfigError, ValueError) as exc:
+        print(json.dumps({"error": str(exc)}))
+        return 2
+    if args.save:
+        save_layout(layout, args.save)
+    counts = layout.counts()
+    if args.json:
+        slave_of = {s.panel: s for s in layout.slaves}
+        panels = []
+        for p in layout.panels:
+            entry = {"id": p.id, "role": p.role, "centre": _round(p.centre), "corners": _round(p.corners)}
+            if p.role == MASTER:
+                k = int(layout.master_of_panel[p.id])
+                entry["master"] = k
+                entry["namespace"] = layout.masters[k].namespace
+            else:
+                s = slave_of[p.id]
+                entry["masters"] = [int(k) for k in s.masters]
+                entry["master_panels"] = [int(layout.masters[k].panel) for k in s.masters]
+                entry["nodes"] = _round(s.nodes)
+            panels.append(entry)
+        print(json.dumps({"pattern": layout.pattern, "diameter": layout.diameter, "focal_length": layout.focal_length,
+                          "counts": counts, "notes": layout.notes, "panels": panels}))
+        return 0
+    paper = counts["paper"]
+    print(f"{layout.pattern} layout, D = {layout.diameter:g} m, f = {layout.focal_length:g} m")
+    print(f"{'':22s}{'this':>8s}{'paper':>8s}")
+    for key in ("panels", "masters", "slaves", "actuators", "precision_actuators", "classic_actuators"):
+        print(f"{key:22s}{counts[key]:8d}{paper[key]:8d}")
+    print(f"precision actuators / classic: {100 * counts['precision_fraction_of_classic']:.1f}% (paper: 37%)")
+    for key, value in layout.notes.items():
+        print(f"{key}: {value}")
+    return 0
+
+
+def _zernike_arg(items) -> dict[int, float]:
+    out = {}
+    for item in items:
+        j, _, value = item.partition("=")
+        out[int(j)] = float(value)
+    return out
+
+
+def run_fit(args) -> int:
+    try:
+        cfg, layout = _load(args)
+        model = SurfaceModel.from_config(cfg, layout=layout)
+        zernike = _zernike_arg(args.zernike)
+    except (ConfigError, ValueError) as exc:
+        print(json.dumps({"error": str(exc)}))
+        return 2
+    measured = None
+    if args.random_errors > 0:
+        rng = np.random.default_rng(args.seed)
+        scale = args.random_errors * np.array([4, 4, 1, 1, 1, 4], dtype=float)  # pose order
+        measured = rng.normal(size=(model.n_panels, 6)) * scale
+    d = model.deformation(args.elevation, zernike=zernike or None, measured=measured)
+    home = model.evaluate(d, np.zeros((model.n_masters, 6)))
+    independent = model.fit_independent(d)
+    coupled = model.fit(d)
+    summary = {name: {"rms": sol.rms, "efficiency": sol.efficiency, "limited_masters": int(sol.limited.sum())}
+               for name, sol in (("uncorrected", home), ("independent", independent), ("coupled", coupled))}
+    result = {"elevation_deg": args.elevation, "wavelength": model.ruze.wavelength, "summary": summary}
+    if args.json:
+        result["master_poses"] = _round(coupled.master_poses, 12)
+        result["rigid_error_names"] = list(RIGID_ERROR_NAMES)
+        result["panel_errors"] = _round(coupled.rigid_errors, 12)
+        print(json.dumps(result))
+        return 0
+    print(f"elevation {args.elevation} deg, wavelength {model.ruze.wavelength * 1e3:g} mm, "
+          f"{model.n_masters} masters / {model.n_panels} panels")
+    print(f"{'':14s}{'RMS [um]':>12s}{'efficiency':>12s}{'limited':>9s}")
+    for name, s in summary.items():
+        print(f"{name:14s}{s['rms'] * 1e6:12.3f}{s['efficiency']:12.6f}{s['limited_masters']:9d}")
+    return 0
+
+
+def run_sweep(args) -> int:
+    try:
+        cfg, layout = _load(args)
+        model = SurfaceModel.from_config(cfg, layout=layout)
+    except (ConfigError, ValueError) as exc:
+        print(json.dumps({"error": str(exc)}))
+        return 2
+    rows = []
+    for el in np.arange(args.start, args.stop + 1e-9, args.step):
+        d = model.deformation(float(el))
+        home = model.evaluate(d, np.zeros((model.n_masters, 6)))
+        fit = model.fit(d)
+        rows.append({"elevation_deg": float(el), "rms_before": home.rms, "efficiency_before": home.efficiency,
+                     "rms_after": fit.rms, "efficiency_after": fit.efficiency, "limited_masters": int(fit.limited.sum())})
+    if args.json:
+        print(json.dumps({"wavelength": model.ruze.wavelength, "synthetic_gravity": bool(model.gravity and model.gravity.synthetic),
+                          "rows": rows}))
+        return 0
+    if model.gravity is not None and model.gravity.synthetic:
+        print("gravity table: SYNTHETIC (config/surface_gravity_synthetic.yaml), not a real dish")
+    print(f"{'elev [deg]':>10s}{'RMS before [um]':>17s}{'eff before':>12s}{'RMS after [um]':>16s}{'eff after':>12s}")
+    for r in rows:
+        print(f"{r['elevation_deg']:10.1f}{r['rms_before'] * 1e6:17.3f}{r['efficiency_before']:12.6f}"
+              f"{r['rms_after'] * 1e6:16.4f}{r['efficiency_after']:12.6f}")
+    return 0
