@@ -122,7 +122,7 @@ def _draw(fig, result: dict) -> None:
         loop = np.vstack([corners, corners[:1]])
         ax2.plot(loop[:, 0], loop[:, 1], loop[:, 2], color="tab:blue", lw=0.8)
     ax2.scatter(moved[:, 0], moved[:, 1], moved[:, 2], s=4, color="tab:red")
-    ax2.set_title("placed rigid panels (true scale) and nodes", fontsize=9)
+    ax2.set_title("placed rigid panels and nodes (z exaggerated)", fontsize=9)
     ax2.set_box_aspect((1, 1, 0.25))
     for ax in (ax1, ax2):
         ax.tick_params(labelsize=6)

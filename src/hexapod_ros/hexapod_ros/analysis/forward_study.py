@@ -103,7 +103,8 @@ def _draw(fig, result: dict) -> None:
     ax2.set_title("largest error over the sample", fontsize=9)
     ax2.legend(fontsize=7)
     counts = result["assembly_mode_counts"]
-    ax3.bar([int(k) for k in counts], list(counts.values()))
+    ax3.bar([int(k) for k in counts], list(counts.values()), width=0.6)
+    ax3.set_xticks(range(0, max(int(k) for k in counts) + 2))
     ax3.set_xlabel("real assembly modes", fontsize=8)
     ax3.set_ylabel("poses", fontsize=8)
     ax3.set_title("assembly modes over the box", fontsize=9)
@@ -125,7 +126,7 @@ def section(result: dict) -> Section:
                    f"{max(result['exact_max_error'].values()):.1e} (m or rad)"),
         Comparison("linear approximation, one step", "'straightforward and easy to implement'",
                    f"largest error {first['max_translation_error'] * 1e6:.3g} µm, {first['max_rotation_error'] * 1e6:.3g} µrad "
-                   f"over the box; grows as d^{law['exponent']:.2f} (second order)"),
+                   f"over the box; fitted growth ∝ d^{law['exponent']:.2f} with distance d from home"),
         Comparison("iterations to 1 nm", "'by iterations'", str(result["iterations_to_1nm"])),
         Comparison("assembly modes", "'more than one possible configuration, only one is real'",
                    f"{result['assembly_modes_max']} at most over {result['assembly_mode_poses']} poses "

@@ -85,6 +85,9 @@ def run(hexapod: Hexapod, settings: WorkspaceSettings, inverse_settings: Inverse
 
 
 def _draw(fig, result: dict) -> None:
+    from matplotlib.colors import ListedColormap  # only when drawing
+
+    limit_colours = ListedColormap(["tab:green", "tab:blue", "tab:orange", "tab:purple"])
     axes = fig.subplots(2, len(SLICES))
     for col, (key, grid) in enumerate(result["_slices"].items()):
         names = key.split("-")
@@ -93,10 +96,14 @@ def _draw(fig, result: dict) -> None:
         extent = [grid["u"][0] * scales[0], grid["u"][-1] * scales[0], grid["v"][0] * scales[1], grid["v"][-1] * scales[1]]
         top, bottom = axes[0, col], axes[1, col]
         shown = np.where(grid["binding"] < 0, np.nan, grid["binding"]).T
-        img = top.imshow(shown, origin="lower", extent=extent, aspect="auto", cmap="Set2", vmin=0, vmax=3)
+        img = top.imshow(shown, origin="lower", extent=extent, aspect="auto", cmap=limit_colours, vmin=-0.5, vmax=3.5)
         top.contour(grid["u"] * scales[0], grid["v"] * scales[1], grid["reachable"].T.astype(float), [0.5], colors="k")
-        top.set_title(f"{key}: reachable (white), binding limit", fontsize=8)
-        cm = bottom.imshow(grid["conditioning"].T, origin="lower", extent=extent, aspect="auto", cmap="viridis")
+        top.set_title(f"{key}: reachable (white) / binding limit", fontsize=8)
+        low, high = np.nanmin(grid["conditioning"]), np.nanmax(grid["conditioning"])
+        if high - low < 1e-6 * high:  # constant over the slice: do not colour rounding noise
+            low, high = low - 1e-3, high + 1e-3
+        cm = bottom.imshow(grid["conditioning"].T, origin="lower", extent=extent, aspect="auto", cmap="viridis",
+                           vmin=low, vmax=high)
         bottom.set_title("condition number of J", fontsize=8)
         fig.colorbar(cm, ax=bottom, fraction=0.046)
         for ax in (top, bottom):
