@@ -1,0 +1,483 @@
+"""The bag format without ROS traffic: our MCAP writer read back by two independent readers
+(`mcap` + `mcap_ros2`, and `rosbags`), metadata.yaml against rosbag2's decoder rules, message
+definitions from the installed share/ files, splitting, recovery of truncated and damaged
+files, and the offline CDR decoder against rclpy's own deserialization.
+
+Payloads are made by rclpy's type support (`serialize_message`), i.e. real CDR, and values are
+compared after decoding, never bytes against bytes of another serializer.
+"""
+from __future__ import annotations
+
+import io
+import random
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+from hexapod_ros.bag import msg_definitions
+from hexapod_ros.bag.cdr import MessageDecoder
+from hexapod_ros.bag.mcap_writer import McapWriter
+from hexapod_ros.bag.rosbag2_bag import Bag, BagWriter, recover_bag
+from hexapod_ros.bag.rosbag2_metadata import (
+    METADATA_FILENAME, MetadataError, QosProfile, parse_metadata_yaml, parse_qos_profiles,
+)
+
+rclpy_serialization = pytest.importorskip("rclpy.serialization")
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
+from geometry_msgs.msg import PoseStamped  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+
+from hexapod_msgs_py.names import ACTUATOR_NAMES  # noqa: E402
+
+T0 = 1_797_000_000_000_000_000  # ns, a plausible epoch time
+POSE = "geometry_msgs/msg/PoseStamped"
+JOINTS = "sensor_msgs/msg/JointState"
+STATUS = "diagnostic_msgs/msg/DiagnosticStatus"
+DIAGNOSTICS = "diagnostic_msgs/msg/DiagnosticArray"
+FIXTURES = Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "rosbag2"
+
+
+def pose_msg(i: int) -> PoseStamped:
+    m = PoseStamped()
+    m.header.frame_id = "hexapod_home"
+    m.header.stamp.sec, m.header.stamp.nanosec = 100 + i, 7 * i
+    m.pose.position.x, m.pose.position.y, m.pose.position.z = 1e-4 * i, -2e-4 * i, 0.25 + 1e-6 * i
+    m.pose.orientation.w = 1.0
+    return m
+
+
+def joint_msg(i: int) -> JointState:
+    m = JointState()
+    m.name = list(ACTUATOR_NAMES)
+    m.position = [0.25 + 1e-5 * i + k * 1e-3 for k in range(6)]
+    return m
+
+
+def status_msg(i: int) -> DiagnosticStatus:
+    return DiagnosticStatus(level=bytes([i % 3]), name="pose_command", message=["idle", "moving", "fault"][i % 3],
+                            values=[KeyValue(key="state", value=str(i))])
+
+
+def pose_values(m) -> tuple:
+    p = m.pose.position
+    return (m.header.frame_id, m.header.stamp.sec, m.header.stamp.nanosec, p.x, p.y, p.z, m.pose.orientation.w)
+
+
+def write_suite_bag(bag_dir: Path, count: int = 300, **kwargs) -> dict[str, list]:
+    """A bag with the suite's message types; returns what was written per topic, in order."""
+    writer = BagWriter(bag_dir, **kwargs)
+    writer.add_topic("/hexapod/pose_cmd", POSE, [QosProfile(history="keep_last", depth=10)])
+    writer.add_topic("/hexapod/leg_cmd", JOINTS, [QosProfile()])
+    writer.add_topic("/hexapod/status", STATUS, [QosProfile(depth=1, durability="transient_local")])
+    written: dict[str, list] = {"/hexapod/pose_cmd": [], "/hexapod/leg_cmd": [], "/hexapod/status": []}
+    for i in range(count):
+        t = T0 + i * 10_000_000  # 100 Hz
+        for topic, msg in (("/hexapod/pose_cmd", pose_msg(i)), ("/hexapod/leg_cmd", joint_msg(i))):
+            writer.write(topic, t, rclpy_serialization.serialize_message(msg), t - 1000, i)
+            written[topic].append((t, msg))
+        if i % 10 == 0:
+            msg = status_msg(i)
+            writer.write("/hexapod/status", t + 1, rclpy_serialization.serialize_message(msg), t, i)
+            written["/hexapod/status"].append((t + 1, msg))
+    writer.close()
+    return written
+
+
+# -- message definitions ----------------------------------------------------------------------
+def test_schema_text_is_the_installed_msg_with_dependencies_in_rosbag2_layout():
+    text = msg_definitions.full_definition(POSE)
+    share = Path(sys.prefix) / "share"
+    own = (share / "geometry_msgs" / "msg" / "PoseStamped.msg").read_text()
+    assert text.startswith(own)
+    sections = text.split("\n" + "=" * 80 + "\n")
+    headers = [s.splitlines()[0] for s in sections[1:]]
+    # every dependency once, depth first, each file's dependencies sorted
+    assert headers == ["MSG: geometry_msgs/Pose", "MSG: geometry_msgs/Point", "MSG: geometry_msgs/Quaternion",
+                       "MSG: std_msgs/Header", "MSG: builtin_interfaces/Time"]
+    assert sections[4].split("\n", 1)[1] == (share / "std_msgs" / "msg" / "Header.msg").read_text()
+
+
+def test_schema_text_matches_what_rosbag2_wrote_for_the_same_msg_file():
+    # talker.mcap was written by rosbag2; std_msgs/String has not changed since.
+    with open(FIXTURES / "talker.mcap", "rb") as f:
+        schemas = make_reader(f).get_summary().schemas.values()
+    recorded = next(s for s in schemas if s.name == "std_msgs/msg/String")
+    assert recorded.data.decode() == msg_definitions.full_definition("std_msgs/msg/String")
+
+
+def test_type_hash_is_the_installed_rihs01():
+    assert msg_definitions.type_hash(POSE) == "RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8"
+    assert msg_definitions.type_hash("no_such_pkg/msg/Nothing") == ""
+    with pytest.raises(msg_definitions.DefinitionNotFound, match="no_such_pkg"):
+        msg_definitions.full_definition("no_such_pkg/msg/Nothing")
+
+
+# -- the writer against two readers -----------------------------------------------------------
+def test_bag_read_by_mcap_ros2_gives_the_published_values(tmp_path):
+    written = write_suite_bag(tmp_path / "bag", chunk_size=4096)
+    files = sorted((tmp_path / "bag").glob("*.mcap"))
+    assert [f.name for f in files] == ["bag_0.mcap"]
+    with open(files[0], "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        header = reader.get_header()
+        summary = reader.get_summary()
+        assert header.profile == "ros2"
+        assert summary.statistics.message_count == sum(len(v) for v in written.values())
+        assert summary.statistics.chunk_count == len(summary.chunk_indexes) > 5
+        assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
+        assert all(ci.message_index_length > 0 for ci in summary.chunk_indexes)
+        for channel in summary.channels.values():
+            assert channel.message_encoding == "cdr"
+            assert summary.schemas[channel.schema_id].encoding == "ros2msg"
+            assert channel.metadata["topic_type_hash"].startswith("RIHS01_")
+            profiles = yaml.safe_load(channel.metadata["offered_qos_profiles"])
+            assert isinstance(profiles, list) and isinstance(profiles[0]["reliability"], str)
+        got: dict[str, list] = {t: [] for t in written}
+        # log_time_order uses the chunk indexes and message indexes of the summary
+        for schema, channel, message, decoded in reader.iter_decoded_messages(log_time_order=True):
+            got[channel.topic].append((message.log_time, message.publish_time, decoded))
+        metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+    assert yaml.safe_load(metadata["rosbag2"]["serialized_metadata"])["version"] == 9
+    for (t, sent), (log_time, publish_time, decoded) in zip(written["/hexapod/pose_cmd"], got["/hexapod/pose_cmd"]):
+        assert (log_time, publish_time) == (t, t - 1000)
+        assert pose_values(decoded) == pose_values(sent)
+    for (t, sent), (_, _, decoded) in zip(written["/hexapod/leg_cmd"], got["/hexapod/leg_cmd"]):
+        assert list(decoded.name) == list(sent.name) and list(decoded.position) == list(sent.position)
+    assert [d.message for _, _, d in got["/hexapod/status"]] == [m.message for _, m in written["/hexapod/status"]]
+    assert {t: len(v) for t, v in got.items()} == {t: len(v) for t, v in written.items()}
+
+
+def test_bag_read_by_rosbags_gives_the_published_values(tmp_path):
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    written = write_suite_bag(tmp_path / "bag", chunk_size=4096)
+    store = get_typestore(Stores.ROS2_JAZZY)
+    got: dict[str, list] = {t: [] for t in written}
+    with Reader(tmp_path / "bag") as reader:
+        assert reader.message_count == sum(len(v) for v in written.values())
+        qos = {c.topic: c.ext.offered_qos_profiles for c in reader.connections}
+        for connection, timestamp, raw in reader.messages():
+            got[connection.topic].append((timestamp, bytes(raw)))
+    assert qos["/hexapod/status"][0].durability.name == "TRANSIENT_LOCAL"
+    for topic, items in written.items():
+        assert [t for t, _ in got[topic]] == [t for t, _ in items]
+        for (_, raw), (_, sent) in zip(got[topic], items):
+            # The container must hand back the payload unchanged; decode it to compare values.
+            decoded = rclpy_serialization.deserialize_message(raw, type(sent))
+            assert decoded == sent
+    for (_, raw), (_, sent) in zip(got["/hexapod/pose_cmd"], written["/hexapod/pose_cmd"]):
+        decoded = store.deserialize_cdr(raw, POSE)
+        assert (decoded.header.frame_id, decoded.header.stamp.sec, decoded.header.stamp.nanosec,
+                decoded.pose.position.x, decoded.pose.position.y, decoded.pose.position.z,
+                decoded.pose.orientation.w) == pose_values(sent)
+
+
+@settings(max_examples=25, deadline=None)
+@given(sizes=st.lists(st.integers(min_value=0, max_value=3000), min_size=0, max_size=60),
+       chunk_size=st.sampled_from([64, 1024, 1 << 20]), compression=st.sampled_from(["zstd", "lz4", ""]),
+       shuffle=st.booleans())
+def test_any_sequence_of_messages_reads_back_in_log_time_order(sizes, chunk_size, compression, shuffle):
+    rng = random.Random(len(sizes))
+    times = [T0 + 1000 * i for i in range(len(sizes))]
+    if shuffle:
+        rng.shuffle(times)  # out-of-order receive times happen with several publishers
+    buffer = io.BytesIO()
+    writer = McapWriter(buffer, compression=compression, chunk_size=chunk_size)
+    schema = writer.add_schema("std_msgs/msg/String", "ros2msg", b"string data")
+    channels = [writer.add_channel(f"/t{k}", "cdr", schema, {}) for k in range(3)]
+    sent = []
+    for i, (size, t) in enumerate(zip(sizes, times)):
+        payload = bytes(rng.getrandbits(8) for _ in range(size))
+        writer.add_message(channels[i % 3], t, payload, t - 1, i)
+        sent.append((t, i % 3 + 1, payload))
+    writer.finish()
+    buffer.seek(0)
+    reader = make_reader(buffer)
+    got = [(m.log_time, c.id, m.data) for _, c, m in reader.iter_messages(log_time_order=True)]
+    assert got == sorted(sent, key=lambda s: s[0])
+    stats = reader.get_summary().statistics
+    assert stats.message_count == len(sizes)
+    if sizes:
+        assert (stats.message_start_time, stats.message_end_time) == (min(times), max(times))
+
+
+def test_summary_and_data_crcs_are_valid(tmp_path):
+    from mcap.stream_reader import StreamReader
+    from mcap.records import DataEnd, Footer
+
+    write_suite_bag(tmp_path / "bag", count=50, chunk_size=1024)
+    path = tmp_path / "bag" / "bag_0.mcap"
+    data = path.read_bytes()
+    records = list(StreamReader(io.BytesIO(data), skip_magic=False, validate_crcs=True).records)
+    import zlib
+    data_end = next(r for r in records if isinstance(r, DataEnd))
+    footer = next(r for r in records if isinstance(r, Footer))
+    data_end_offset = data.rindex(b"\x0f\x04\x00\x00\x00\x00\x00\x00\x00", 0, footer.summary_start)
+    assert data_end.data_section_crc == zlib.crc32(data[:data_end_offset])
+    footer_offset = len(data) - 8 - 29
+    assert footer.summary_crc == zlib.crc32(data[footer.summary_start:footer_offset + 1 + 8 + 16])
+
+
+# -- metadata.yaml --------------------------------------------------------------------------------
+RMW_QOS_STRINGS = {
+    "history": {"system_default", "keep_last", "keep_all", "unknown"},
+    "reliability": {"system_default", "reliable", "best_effort", "best_available", "unknown"},
+    "durability": {"system_default", "transient_local", "volatile", "best_available", "unknown"},
+    "liveliness": {"system_default", "automatic", "manual_by_topic", "best_available", "unknown"},
+}
+
+
+def check_like_rosbag2_decoder(text: str) -> dict:
+    """rosbag2_storage's YAML decoder for version 9, written out as assertions: every key it
+    reads with `.as<T>()` must be there with a value of type T."""
+    doc = yaml.safe_load(text)
+    meta = doc["rosbag2_bagfile_information"]
+    assert meta["version"] == 9
+    assert isinstance(meta["storage_identifier"], str) and meta["storage_identifier"] == "mcap"
+    assert isinstance(meta["duration"]["nanoseconds"], int)
+    assert isinstance(meta["starting_time"]["nanoseconds_since_epoch"], int)
+    assert isinstance(meta["message_count"], int)
+    assert isinstance(meta["topics_with_message_count"], list)
+    for entry in meta["topics_with_message_count"]:
+        topic = entry["topic_metadata"]
+        assert isinstance(entry["message_count"], int)
+        for key in ("name", "type", "serialization_format", "type_description_hash"):
+            assert isinstance(topic[key], str), key
+        assert isinstance(topic["offered_qos_profiles"], list)  # v9: a sequence, not a string
+        for profile in topic["offered_qos_profiles"]:
+            for key, allowed in RMW_QOS_STRINGS.items():
+                assert profile[key] in allowed, (key, profile[key])
+            assert isinstance(profile["depth"], int)
+            for key in ("deadline", "lifespan", "liveliness_lease_duration"):
+                assert set(profile[key]) == {"sec", "nsec"}
+            assert isinstance(profile["avoid_ros_namespace_conventions"], bool)
+    assert all(isinstance(p, str) for p in meta["relative_file_paths"])
+    assert isinstance(meta["compression_format"], str) and isinstance(meta["compression_mode"], str)
+    for f in meta["files"]:
+        assert isinstance(f["path"], str)
+        assert isinstance(f["starting_time"]["nanoseconds_since_epoch"], int)
+        assert isinstance(f["duration"]["nanoseconds"], int)
+        assert isinstance(f["message_count"], int)
+    assert isinstance(meta["custom_data"], dict)
+    assert isinstance(meta["ros_distro"], str)
+    return meta
+
+
+def test_metadata_yaml_satisfies_rosbag2s_decoder_and_counts_match(tmp_path):
+    written = write_suite_bag(tmp_path / "bag", count=120)
+    meta = check_like_rosbag2_decoder((tmp_path / "bag" / METADATA_FILENAME).read_text())
+    counts = {e["topic_metadata"]["name"]: e["message_count"] for e in meta["topics_with_message_count"]}
+    assert counts == {t: len(v) for t, v in written.items()}
+    assert meta["message_count"] == sum(counts.values())
+    first = min(t for v in written.values() for t, _ in v)
+    last = max(t for v in written.values() for t, _ in v)
+    assert meta["starting_time"]["nanoseconds_since_epoch"] == first
+    assert meta["duration"]["nanoseconds"] == last - first
+    assert meta["relative_file_paths"] == ["bag_0.mcap"] == [f["path"] for f in meta["files"]]
+    hashes = {e["topic_metadata"]["name"]: e["topic_metadata"]["type_description_hash"]
+              for e in meta["topics_with_message_count"]}
+    assert hashes["/hexapod/pose_cmd"] == msg_definitions.type_hash(POSE)
+
+
+def test_metadata_parser_applies_rosbag2_rules():
+    from hexapod_ros.bag.rosbag2_metadata import BagMetadata, TopicInfo
+
+    meta = BagMetadata(topics=[TopicInfo("/a", "std_msgs/msg/String", offered_qos_profiles=[QosProfile()])])
+    text = meta.to_yaml()
+    assert parse_metadata_yaml(text).topics[0].offered_qos_profiles == [QosProfile()]
+    broken = text.replace("  ros_distro: jazzy\n", "")
+    with pytest.raises(MetadataError, match="ros_distro"):
+        parse_metadata_yaml(broken)
+    with pytest.raises(MetadataError, match="needs a list"):
+        parse_metadata_yaml(text.replace("offered_qos_profiles:\n", "offered_qos_profiles: ''\n      old:\n"))
+    # version 8 bags (rosbag2 before Jazzy) carry integer enums inside a string
+    v8 = parse_qos_profiles("- history: 3\n  depth: 0\n  reliability: 2\n  durability: 1\n  deadline: {sec: 0, nsec: 0}\n"
+                            "  lifespan: {sec: 0, nsec: 0}\n  liveliness: 1\n  liveliness_lease_duration: {sec: 0, nsec: 0}\n"
+                            "  avoid_ros_namespace_conventions: false")
+    assert (v8[0].reliability, v8[0].durability, v8[0].history) == ("best_effort", "transient_local", "unknown")
+
+
+def test_rosbags_parses_our_metadata_yaml(tmp_path):
+    from rosbags.rosbag2 import Reader
+
+    write_suite_bag(tmp_path / "bag", count=20)
+    with Reader(tmp_path / "bag") as reader:
+        assert reader.message_count == 20 * 2 + 2
+        assert reader.start_time == T0
+        assert {c.topic: c.msgcount for c in reader.connections}["/hexapod/status"] == 2
+
+
+# -- splitting ----------------------------------------------------------------------------------
+def test_split_by_size_spreads_every_message_over_files_once(tmp_path):
+    written = write_suite_bag(tmp_path / "bag", count=400, max_file_size=30_000, chunk_size=4096)
+    files = sorted((tmp_path / "bag").glob("*.mcap"), key=lambda p: int(p.stem.rsplit("_", 1)[1]))
+    assert len(files) >= 3
+    meta = check_like_rosbag2_decoder((tmp_path / "bag" / METADATA_FILENAME).read_text())
+    assert meta["relative_file_paths"] == [f.name for f in files]
+    total = 0
+    for entry, path in zip(meta["files"], files):
+        with open(path, "rb") as f:
+            stats = make_reader(f).get_summary().statistics
+        assert entry["message_count"] == stats.message_count
+        assert entry["starting_time"]["nanoseconds_since_epoch"] == stats.message_start_time
+        total += stats.message_count
+    assert total == sum(len(v) for v in written.values())
+    got = [m.log_time for m in Bag(tmp_path / "bag").messages({"/hexapod/pose_cmd"})]
+    assert got == [t for t, _ in written["/hexapod/pose_cmd"]]
+
+
+def test_split_by_duration_starts_a_file_per_interval(tmp_path):
+    # 300 samples at 100 Hz = 3 s; split every second -> files of at most 1 s of receive time
+    write_suite_bag(tmp_path / "bag", count=300, max_file_duration=1_000_000_000)
+    meta = check_like_rosbag2_decoder((tmp_path / "bag" / METADATA_FILENAME).read_text())
+    assert len(meta["files"]) == 3
+    assert all(f["duration"]["nanoseconds"] < 1_000_000_000 for f in meta["files"])
+
+
+# -- recovery -----------------------------------------------------------------------------------
+def _chunk_layout(path: Path):
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    return sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+
+
+@pytest.mark.parametrize("cut_fraction", [0.15, 0.5, 0.83, 0.999])
+def test_truncated_file_keeps_every_complete_chunk(tmp_path, cut_fraction):
+    written = write_suite_bag(tmp_path / "bag", count=200, chunk_size=2048)
+    path = tmp_path / "bag" / "bag_0.mcap"
+    data = path.read_bytes()
+    chunks = _chunk_layout(path)
+    cut = int(len(data) * cut_fraction)
+    complete = [ci for ci in chunks if ci.chunk_start_offset + ci.chunk_length <= cut]
+    expected = sum(_count_in_chunk_bytes(data, ci) for ci in complete)
+    assert (expected == sum(len(v) for v in written.values())) == (len(complete) == len(chunks))
+    path.write_bytes(data[:cut])
+    (tmp_path / "bag" / METADATA_FILENAME).unlink()  # as after a kill before the final write
+
+    report = recover_bag(tmp_path / "bag")
+    assert report.files[0].messages_kept == expected
+    assert (tmp_path / "bag" / "bag_0.mcap.damaged").read_bytes() == data[:cut]
+    sent = {(topic, t): msg for topic, items in written.items() for t, msg in items}
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        recovered = [(c.topic, m.log_time, d) for _, c, m, d in reader.iter_decoded_messages()]
+    assert len(recovered) == expected
+    for topic, t, decoded in recovered:
+        original = sent[(topic, t)]
+        if topic == "/hexapod/pose_cmd":
+            assert pose_values(decoded) == pose_values(original)
+        elif topic == "/hexapod/leg_cmd":
+            assert list(decoded.position) == list(original.position)
+        else:
+            assert decoded.message == original.message
+    meta = check_like_rosbag2_decoder((tmp_path / "bag" / METADATA_FILENAME).read_text())
+    assert meta["message_count"] == expected
+
+
+def test_damaged_chunk_is_reported_and_earlier_chunks_kept(tmp_path):
+    write_suite_bag(tmp_path / "bag", count=200, chunk_size=2048)
+    path = tmp_path / "bag" / "bag_0.mcap"
+    chunks = _chunk_layout(path)
+    data = bytearray(path.read_bytes())
+    victim = chunks[3]
+    data[victim.chunk_start_offset + 80] ^= 0xFF  # inside the compressed payload
+    # drop the summary so that the file looks like an interrupted recording
+    data = data[:chunks[-1].chunk_start_offset + chunks[-1].chunk_length]
+    path.write_bytes(bytes(data))
+    expected = sum(_count_in_chunk_bytes(bytes(data), ci) for ci in chunks[:3])
+    report = recover_bag(tmp_path / "bag")
+    f = report.files[0]
+    assert f.messages_kept == expected and f.chunks_kept == 3
+    assert f"byte {victim.chunk_start_offset}" in f.problem
+    assert ("decompress" in f.problem) or ("CRC" in f.problem)
+
+
+def _count_in_chunk_bytes(data: bytes, ci) -> int:
+    from hexapod_ros.bag.mcap_format import RECORD_PREFIX
+    from hexapod_ros.bag.mcap_reader import parse_chunk
+
+    body = data[ci.chunk_start_offset + RECORD_PREFIX.size:ci.chunk_start_offset + ci.chunk_length]
+    return len(parse_chunk(body, "test", {}, {}))
+
+
+def test_complete_bag_is_left_alone_by_recover(tmp_path):
+    write_suite_bag(tmp_path / "bag", count=20)
+    before = (tmp_path / "bag" / "bag_0.mcap").read_bytes()
+    report = recover_bag(tmp_path / "bag")
+    assert report.files[0].complete
+    assert (tmp_path / "bag" / "bag_0.mcap").read_bytes() == before
+    assert not (tmp_path / "bag" / "bag_0.mcap.damaged").exists()
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "hexapod_ros.cli.main", *args], capture_output=True, text=True,
+                          timeout=120)
+
+
+def test_cli_on_bad_input_names_the_problem_without_traceback(tmp_path):
+    (tmp_path / "junk.mcap").write_bytes(b"this is not mcap at all")
+    (tmp_path / "empty").mkdir()
+    for args, needle in ((["bag", "info", str(tmp_path / "junk.mcap")], "not an MCAP file"),
+                         (["bag", "info", str(tmp_path / "missing")], "no such bag"),
+                         (["bag", "info", str(tmp_path / "empty")], "no .mcap files"),
+                         (["bag", "recover", str(tmp_path / "junk.mcap")], "not an MCAP file"),
+                         (["bag", "report", str(tmp_path / "junk.mcap"), "-o", str(tmp_path / "r")], "not an MCAP file")):
+        result = run_cli(*args)
+        assert result.returncode == 2, result
+        assert needle in result.stderr
+        assert "Traceback" not in result.stderr + result.stdout
+    assert (tmp_path / "junk.mcap").read_bytes() == b"this is not mcap at all"  # nothing touched
+
+
+def test_cli_info_and_recover_on_a_truncated_bag(tmp_path):
+    written = write_suite_bag(tmp_path / "bag", count=200, chunk_size=2048)
+    path = tmp_path / "bag" / "bag_0.mcap"
+    data = path.read_bytes()
+    path.write_bytes(data[:len(data) // 2])
+    info = run_cli("bag", "info", str(tmp_path / "bag"))
+    assert info.returncode == 0 and "Warning:" in info.stdout and "Traceback" not in info.stderr
+    recovered = run_cli("bag", "recover", str(tmp_path / "bag"))
+    assert recovered.returncode == 0, recovered.stderr
+    assert "recovered" in recovered.stdout and "bag_0.mcap.damaged" in recovered.stdout
+    after = run_cli("bag", "info", "--json", str(tmp_path / "bag"))
+    doc = yaml.safe_load(after.stdout)
+    assert doc["problems"] == [] and 0 < doc["message_count"] < sum(len(v) for v in written.values())
+
+
+# -- the offline CDR decoder ----------------------------------------------------------------------
+@settings(max_examples=40, deadline=None)
+@given(positions=st.lists(st.floats(allow_nan=False, allow_infinity=False), max_size=8),
+       names=st.lists(st.text(alphabet="abcxyz_0123", max_size=6), max_size=8),
+       frame=st.text(alphabet="abcdefgh/_", max_size=20), sec=st.integers(-2**31, 2**31 - 1))
+def test_cdr_decoder_agrees_with_rclpy_for_joint_states(positions, names, frame, sec):
+    msg = JointState(name=names, position=positions)
+    msg.header.frame_id, msg.header.stamp.sec = frame, sec
+    decoded = MessageDecoder(JOINTS, msg_definitions.full_definition(JOINTS)).decode(
+        rclpy_serialization.serialize_message(msg))
+    assert decoded["name"] == names and decoded["position"] == positions
+    assert decoded["header"] == {"stamp": {"sec": sec, "nanosec": 0}, "frame_id": frame}
+
+
+def test_cdr_decoder_reads_diagnostics_and_rosbag2_fixture_payloads():
+    array = DiagnosticArray(status=[status_msg(2), status_msg(1)])
+    decoded = MessageDecoder(DIAGNOSTICS, msg_definitions.full_definition(DIAGNOSTICS)).decode(
+        rclpy_serialization.serialize_message(array))
+    assert [(s["level"], s["message"], s["values"][0]["value"]) for s in decoded["status"]] == \
+        [(2, "fault", "2"), (1, "moving", "1")]
+    with open(FIXTURES / "talker.mcap", "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        expected = [(c.topic, d.data if c.topic == "/topic" else d.msg)
+                    for _, c, _, d in reader.iter_decoded_messages(log_time_order=True)]
+    bag = Bag(FIXTURES / "talker.mcap")
+    decoders = {t: MessageDecoder(bag.topics[t].type, bag.schema_text(t)[1]) for t in ("/topic", "/rosout")}
+    ours = [(m.topic, decoders[m.topic].decode(m.data)["data" if m.topic == "/topic" else "msg"])
+            for m in bag.messages()]
+    assert ours == expected and len(ours) == 20
