@@ -399,7 +399,12 @@ def generate_layout(config: LayoutConfig | None = None) -> SurfaceLayout:
 
     # the three sublattices give different rims; keep the one needing fewest masters
     options = [choose_masters(k) for k in range(3)]
-    first = int(np.argmin([m.sum() for m in options]))
+
+    def supported(mask):
+        return sum(1 for i in np.flatnonzero(~mask) if _support_size(candidates[i], mask) == 3)
+
+    # most slaves carried first (what the masters are for), then fewest masters
+    first = min(range(3), key=lambda k: (-supported(options[k]), int(options[k].sum()), k))
     is_master = options[first]
 
     supports: dict[int, tuple] = {}
