@@ -11,7 +11,8 @@ inverse:                     # section 2; the paper's ranges of section 3.4.1 al
 forward:                     # section 3
   random_poses: 20000
   max_iterations: 12         # chord iterations of the linear approximation studied
-  assembly_mode_poses: 150   # poses solved completely (degree-16 polynomial)
+  assembly_mode_poses: 150   # poses of the box solved completely (degree-16 polynomial)
+  assembly_mode_stroke_samples: 150  # length vectors uniform over the full strokes, solved completely
 linearity:                   # section 4
   stroke: [0.0, 0.011]       # [m] from home, each actuator alone
   samples: 111

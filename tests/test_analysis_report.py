@@ -20,7 +20,7 @@ PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 def reduced_yaml(tmp_path, **changes) -> str:
     data = yaml.safe_load(default_config_path("analysis.yaml").read_text())
     data["inverse"]["random_poses"] = 200
-    data["forward"].update(random_poses=500, assembly_mode_poses=5)
+    data["forward"].update(random_poses=500, assembly_mode_poses=5, assembly_mode_stroke_samples=5)
     data["error"].update(samples=5000, quantisation_samples=2000, spot_points=500)
     data["workspace"].update(grid=31, random_poses=500)
     data["cable_mesh"]["trials"] = 5

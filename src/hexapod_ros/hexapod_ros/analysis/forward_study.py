@@ -66,6 +66,11 @@ def run(hexapod: Hexapod, settings: ForwardSettings, inverse_settings: InverseSe
             examples.append(modes.tolist())
     home_modes = hexapod.assembly_modes(hexapod.home_lengths)
     counts = np.array(counts)
+    # beyond the paper's box: length vectors uniform over the full strokes (some unreachable)
+    lim = hexapod.config.limits
+    half = np.array([lim.vertical_stroke] * 3 + [lim.horizontal_stroke] * 3)
+    stroke_lengths = hexapod.home_lengths + rng.uniform(-half, half, size=(settings.assembly_mode_stroke_samples, 6))
+    stroke_counts = np.array([hexapod.assembly_modes(q).shape[0] for q in stroke_lengths], dtype=int)
     return {
         "random_poses": settings.random_poses,
         "exact_ok_fraction": float(exact.ok.mean()),
@@ -79,6 +84,8 @@ def run(hexapod: Hexapod, settings: ForwardSettings, inverse_settings: InverseSe
         "assembly_modes_max": int(counts.max()),
         "assembly_true_pose_found_fraction": float(truth_found / counts.size),
         "home_assembly_modes": home_modes.tolist(),
+        "assembly_mode_stroke_samples": int(stroke_counts.size),
+        "assembly_mode_counts_over_strokes": {str(c): int((stroke_counts == c).sum()) for c in np.unique(stroke_counts)},
         "_distance": distance,
         "_first_error": scalar_first,
     }
@@ -103,8 +110,11 @@ def _draw(fig, result: dict) -> None:
     ax2.set_title("largest error over the sample", fontsize=9)
     ax2.legend(fontsize=7)
     counts = result["assembly_mode_counts"]
-    ax3.bar([int(k) for k in counts], list(counts.values()), width=0.6)
-    ax3.set_xticks(range(0, max(int(k) for k in counts) + 2))
+    wide = result["assembly_mode_counts_over_strokes"]
+    ax3.bar([int(k) - 0.18 for k in counts], list(counts.values()), width=0.35, label="poses of the paper's box")
+    ax3.bar([int(k) + 0.18 for k in wide], list(wide.values()), width=0.35, label="lengths over the full strokes")
+    ax3.set_xticks(range(0, max(int(k) for k in list(counts) + list(wide)) + 2))
+    ax3.legend(fontsize=7)
     ax3.set_xlabel("real assembly modes", fontsize=8)
     ax3.set_ylabel("poses", fontsize=8)
     ax3.set_title("assembly modes over the box", fontsize=9)
@@ -131,7 +141,9 @@ def section(result: dict) -> Section:
         Comparison("assembly modes", "'more than one possible configuration, only one is real'",
                    f"{result['assembly_modes_max']} at most over {result['assembly_mode_poses']} poses "
                    f"(histogram {result['assembly_mode_counts']}); the true pose is among them in "
-                   f"{result['assembly_true_pose_found_fraction'] * 100:.0f} %; {len(result['home_assembly_modes'])} at home"),
+                   f"{result['assembly_true_pose_found_fraction'] * 100:.0f} %; {len(result['home_assembly_modes'])} at home; over the full strokes "
+                   f"{result['assembly_mode_counts_over_strokes']} (modes: cases) of {result['assembly_mode_stroke_samples']} "
+                   "random length vectors, 0 = unreachable"),
     ]
     return Section(
         key="forward",

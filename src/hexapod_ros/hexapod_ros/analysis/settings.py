@@ -36,11 +36,13 @@ class ForwardSettings:
     random_poses: int = 20000
     max_iterations: int = 12  # chord iterations of the linear approximation studied
     assembly_mode_poses: int = 150  # poses (all six DOF random in the paper's box) solved completely
+    assembly_mode_stroke_samples: int = 150  # length vectors uniform over the full strokes, solved completely
 
     def validate(self) -> None:
         require(self.random_poses >= 10, "forward.random_poses must be >= 10")
         require(1 <= self.max_iterations <= 50, "forward.max_iterations must be in 1..50")
         require(self.assembly_mode_poses >= 1, "forward.assembly_mode_poses must be >= 1")
+        require(self.assembly_mode_stroke_samples >= 1, "forward.assembly_mode_stroke_samples must be >= 1")
 
 
 @dataclass(frozen=True)
