@@ -177,3 +177,22 @@ def test_default_report_first_mode_is_dominated_by_the_arms():
     fractions = result["modes"][0]["strain_energy_fraction"]
     assert max(fractions, key=fractions.get) == "horizontal arms"
     assert sum(fractions.values()) == pytest.approx(1.0, abs=1e-9)
+
+
+@pytest.mark.parametrize("start, end", [((0.1, 0.2, -0.3), (0.9, -0.4, 0.5)), ((0, 0, 0), (0, 0, 0.7)),
+                                        ((0.2, 0.1, 0.0), (0.2, 0.8, 0.0))])
+def test_stiffness_matches_calfem_beam3e(start, end):
+    """Cross-check with CALFEM's beam3e (the element the paper used), when calfem-python is
+    installed: the same global 12x12 stiffness for an oblique element with Iy != Iz."""
+    cfc = pytest.importorskip("calfem.core")
+    from hexapod_ros.analysis.fem_beam import element_axes, to_global
+
+    start, end = np.array([start], dtype=float), np.array([end], dtype=float)
+    e_mod, g_mod, area, iy, iz, kv = 2.1e11, 8.1e10, 3e-4, 2e-8, 5e-8, 3e-8
+    length = np.linalg.norm(end - start, axis=1)
+    axes = element_axes(start, end)
+    ours = to_global(local_stiffness(length, np.array([e_mod * area]), np.array([g_mod * kv]),
+                                     np.array([e_mod * iy]), np.array([e_mod * iz])), axes)[0]
+    theirs = cfc.beam3e([start[0, 0], end[0, 0]], [start[0, 1], end[0, 1]], [start[0, 2], end[0, 2]],
+                        axes[0, 2], [e_mod, g_mod, area, iy, iz, kv])
+    assert np.allclose(ours, np.asarray(theirs), rtol=1e-10, atol=1e-6 * np.abs(ours).max())

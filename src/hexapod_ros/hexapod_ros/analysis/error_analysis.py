@@ -132,7 +132,7 @@ def section(result: dict) -> Section:
         Comparison("σ per DOF", "not tabulated (spot diagrams only)",
                    ", ".join(f"{a} {act['sigma_monte_carlo'][a] * 1e6:.3g}" for a in POSE_AXES) + " (µm, µrad)"),
         Comparison("Monte Carlo vs first-order Jacobian propagation", "—",
-                   f"largest |z| = {worst_z:.2f} standard errors over both studies"),
+                   f"largest |z-score| = {worst_z:.2f} (σ difference in standard errors) over both studies"),
         Comparison("2 µm step quantisation (prototype resolution, section 2)", "—",
                    ", ".join(f"{a} {quant['sigma_monte_carlo'][a] * 1e6:.3g}" for a in POSE_AXES) + " (µm, µrad)"),
     ]
