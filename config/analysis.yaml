@@ -54,7 +54,6 @@ modal:                       # section 7: beam FE model; the prototype's section
 surface:                     # section 8
   wavelength: 0.003          # [m] (100 GHz)
   panel_errors: [10.0e-6, 25.0e-6, 50.0e-6, 100.0e-6, 200.0e-6, 500.0e-6]
-  panel_count_hint: 438
 cable_mesh:                  # section 9
   rings: 3                   # 54 panels on 37 nodes
   side_length: 0.300

@@ -1,4 +1,4 @@
-"""Shared helpers of the studies: the paper's pose box, random poses in it, units for tables."""
+"""Shared helpers of the studies: the paper's pose box and random poses in it."""
 from __future__ import annotations
 
 import math
@@ -9,7 +9,7 @@ from hexapod_msgs_py.names import ACTUATOR_NAMES, POSE_AXES
 from hexapod_ros.analysis.settings import InverseSettings
 from hexapod_ros.kinematics import Hexapod
 
-__all__ = ["ACTUATOR_NAMES", "POSE_AXES", "pose_box", "random_poses", "pose_unit", "to_display"]
+__all__ = ["ACTUATOR_NAMES", "POSE_AXES", "pose_box", "random_poses"]
 
 
 def pose_box(settings: InverseSettings) -> np.ndarray:
@@ -21,13 +21,3 @@ def pose_box(settings: InverseSettings) -> np.ndarray:
 def random_poses(hexapod: Hexapod, box: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
     """(count,6) poses, every coordinate uniform in its box range about home at once [m, rad]."""
     return hexapod.home_pose + rng.uniform(box[:, 0], box[:, 1], size=(count, 6))
-
-
-def pose_unit(axis: int) -> tuple[str, float]:
-    """Display unit and scale of pose coordinate `axis`: translations in mm, rotations in mrad."""
-    return ("mm", 1e3) if axis < 3 else ("mrad", 1e3)
-
-
-def to_display(values: np.ndarray) -> np.ndarray:
-    """SI pose values -> mm and mrad (both a factor 1e3, kept as a function for clarity)."""
-    return np.asarray(values) * 1e3

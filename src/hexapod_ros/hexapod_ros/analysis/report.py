@@ -153,7 +153,9 @@ def html_document(run: AnalysisRun) -> str:
              "<p>Reproduces the studies of Yang, Zago et al., <i>Integrated modeling analysis of a novel hexapod and its "
              "application in active surface</i> (sections 2–6) with this project's kinematics core. Each section puts the "
              "paper's figure or number beside the project's. Every number is also in <code>analysis.json</code>. "
-             f"hexapod_ros {html.escape(__version__)}, seed {run.settings.seed}.</p>",
+             f"hexapod_ros {html.escape(__version__)}, seed {run.settings.seed}. Made by <code>hexapod-ros analyze "
+             "[--config config/analysis.yaml] --out DIR</code>; the settings and the hexapod geometry used are in "
+             "<code>analysis.json</code> (<code>settings</code>, <code>hexapod</code>).</p>",
              "<ol>" + "".join(f"<li><a href='#{s.key}'>{html.escape(s.title)}</a></li>" for s in run.sections) + "</ol>"]
     for sec in run.sections:
         parts.append(f"<h2 id='{sec.key}'>{html.escape(sec.title)}</h2>")

@@ -163,7 +163,6 @@ class SurfaceSettings:
 
     wavelength: float = 0.003  # [m] observing wavelength of the efficiency table (100 GHz)
     panel_errors: tuple[float, ...] = (10e-6, 25e-6, 50e-6, 100e-6, 200e-6, 500e-6)  # [m] RMS size
-    panel_count_hint: int = 438  # the paper's example; used only when no layout module exists
 
     def validate(self) -> None:
         require(self.wavelength > 0, "surface.wavelength must be > 0 m")
