@@ -91,3 +91,12 @@ def joint_state_to_lengths(msg: JointState) -> np.ndarray:
         raise MessageError(f"JointState names must be {list(ACTUATOR_NAMES)}: " + ", ".join(parts))
     index = {n: i for i, n in enumerate(names)}
     return np.array([positions[index[n]] for n in ACTUATOR_NAMES], dtype=float)
+
+
+def pose_array_msg_arrays(msg) -> tuple[np.ndarray, np.ndarray]:
+    """geometry_msgs/PoseArray -> positions (N,3) [m] and quaternions (N,4) (x, y, z, w), unchecked."""
+    n = len(msg.poses)
+    positions, quaternions = np.zeros((n, 3)), np.zeros((n, 4))
+    for i, pose in enumerate(msg.poses):
+        positions[i], quaternions[i] = pose_msg_arrays(pose)
+    return positions, quaternions

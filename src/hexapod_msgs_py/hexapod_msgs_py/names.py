@@ -35,7 +35,9 @@ class Topics:
     ELEVATION = "elevation"  # std_msgs/Float64, degrees
     ZERNIKE_CMD = "zernike_cmd"  # std_msgs/Float64MultiArray
     PANEL_TARGETS = "panel_targets"  # geometry_msgs/PoseArray
-    SURFACE_STATE = "surface_state"
+    SURFACE_STATE = "surface_state"  # std_msgs/Float64MultiArray (P, 8): six rigid errors, panel RMS, flagged
+    PANEL_ERRORS = "panel_errors"  # geometry_msgs/PoseArray, measured per-panel errors (masters at home)
+    SURFACE_SUMMARY = "surface_summary"  # std_msgs/String, JSON: RMS, efficiency, master states, affected slaves
 
 
 def master_namespace(index: int, root: str = SURFACE_NAMESPACE) -> str:
