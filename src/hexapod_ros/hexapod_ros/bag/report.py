@@ -162,6 +162,18 @@ def pose_errors(commands: list[tuple[float, tuple]], poses: list[tuple[float, tu
     return out
 
 
+def tracking_errors(commanded: list[tuple[float, float]], measured: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """(t, measured - last commanded at or before t) [m] for each measured sample."""
+    out = []
+    i = -1
+    for t, value in measured:
+        while i + 1 < len(commanded) and commanded[i + 1][0] <= t:
+            i += 1
+        if i >= 0:
+            out.append((t, value - commanded[i][1]))
+    return out
+
+
 @dataclass
 class ReportResult:
     html: Path
@@ -185,7 +197,8 @@ def write_report(bag_path: str | Path, out_dir: str | Path) -> ReportResult:
 
     namespaces = sorted(set(data.commanded) | set(data.measured))
     for ns in namespaces[:MAX_NAMESPACES_PLOTTED]:
-        joints = sorted(set(data.commanded.get(ns, {})) | set(data.measured.get(ns, {})))
+        # the order in which the messages name them (v1 v2 v3 h1 h2 h3 for the suite)
+        joints = list(dict.fromkeys([*data.commanded.get(ns, {}), *data.measured.get(ns, {})]))
         rows = max(1, math.ceil(len(joints) / 2))
         fig, axes = plt.subplots(rows, 2, figsize=(11, 2.4 * rows), sharex=True, squeeze=False)
         for ax, joint in zip(axes.flat, joints):
@@ -207,6 +220,22 @@ def write_report(bag_path: str | Path, out_dir: str | Path) -> ReportResult:
         fig.savefig(path, dpi=90)
         plt.close(fig)
         images.append((path, f"Commanded (leg_cmd) and measured (joint_states) actuator lengths of {ns}."))
+        errors = {j: tracking_errors(data.commanded[ns].get(j, []), data.measured[ns].get(j, [])) for j in joints}
+        if any(errors.values()):
+            fig, ax = plt.subplots(figsize=(11, 3.5))
+            for joint, series in errors.items():
+                if series:
+                    ax.plot([s[0] for s in series], [s[1] * 1e6 for s in series], label=joint)
+            ax.set_ylabel("measured - commanded [um]")
+            ax.set_xlabel("time since bag start [s]")
+            ax.grid(True, alpha=0.3)
+            ax.legend(loc="best", fontsize=8, ncol=6)
+            ax.set_title(f"Actuator tracking error of {ns}")
+            fig.tight_layout()
+            path = out / f"actuator_error_{ns.strip('/').replace('/', '_') or 'root'}.png"
+            fig.savefig(path, dpi=90)
+            plt.close(fig)
+            images.append((path, f"Measured minus last commanded length of each actuator of {ns}."))
     if len(namespaces) > MAX_NAMESPACES_PLOTTED:
         notes.append(f"actuator plots drawn for the first {MAX_NAMESPACES_PLOTTED} of {len(namespaces)} namespaces")
     if not namespaces:
@@ -261,6 +290,7 @@ def write_report(bag_path: str | Path, out_dir: str | Path) -> ReportResult:
             if points:
                 ax.scatter([p[0] for p in points], [p[1] for p in points], c=colour, label=severity, marker="|", s=300)
         ax.set_yticks(range(len(sources)))
+        ax.set_ylim(-0.5, len(sources) - 0.5)
         ax.set_yticklabels(sources, fontsize=8)
         ax.legend(loc="best", fontsize=8)
     else:
