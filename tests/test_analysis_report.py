@@ -101,3 +101,15 @@ def test_cli_reports_config_errors(tmp_path, capsys):
     path = reduced_yaml(tmp_path, modal={"vertical_actuator": {"material": "unobtainium", "outer_diameter": 0.03}})
     assert main(["analyze", "--config", path, "--out", str(tmp_path / "x")]) == 2
     assert "unobtainium" in capsys.readouterr().err
+
+
+def test_hexapod_config_reaches_every_study(tmp_path):
+    # arms at 60 deg from the radial direction: dh_i/dyaw at home = r_b sin(60 deg) (u_i . (z x B_i))
+    text = default_config_path("hexapod.yaml").read_text().replace("arm_angle_deg: 90.0", "arm_angle_deg: 60.0")
+    hexapod_yaml = tmp_path / "hexapod60.yaml"
+    hexapod_yaml.write_text(text)
+    settings = dataclasses.replace(reduced_settings(tmp_path), hexapod_config=str(hexapod_yaml))
+    doc = report.numbers_document(report.compute(settings))
+    m = doc["sections"]["inverse"]["numbers"]["linear_matrix_at_home"]
+    assert [row[5] for row in m[3:]] == pytest.approx([0.2 * 3**0.5 / 2] * 3, rel=1e-9)
+    assert doc["hexapod"]["geometry"]["arm_angle_deg"] == 60.0
