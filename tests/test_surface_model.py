@@ -213,3 +213,16 @@ def test_config_loads_typed_sections(tmp_path):
     with pytest.raises(ValueError, match="diamter"):
         SurfaceConfig.from_yaml(bad)
     assert default_layout().n_panels == LAYOUT.n_panels
+
+
+def test_fault_refit_without_refactorising_equals_the_reduced_problem(monkeypatch):
+    rng = np.random.default_rng(8)
+    d = rng.normal(size=(LAYOUT.n_panels, 6)) * 1e-4
+    held = {5: rng.normal(size=6) * 1e-4, 77: np.zeros(6), 150: rng.normal(size=6) * 1e-4}
+    schur = MODEL.fit(d, fixed=held)
+    model = SurfaceModel.from_config(layout=LAYOUT)
+    monkeypatch.setattr(model, "SCHUR_MAX_FIXED", 0)  # force the reduced factorisation
+    reduced = model.fit(d, fixed=held)
+    assert schur.corrections == pytest.approx(reduced.corrections, rel=1e-6, abs=1e-12)
+    for k, v in held.items():
+        assert schur.corrections[k] == pytest.approx(v, abs=1e-15)

@@ -398,10 +398,39 @@ class SurfaceModel:
             self._factors.popitem(last=False)
         return entry
 
+    #: Up to this many fixed masters, the fit reuses the factor of the whole problem with a small
+    #: Schur-complement correction instead of factorising the reduced one (a fault must not
+    #: cost a new factorisation of a 2,000-hexapod surface).
+    SCHUR_MAX_FIXED = 40
+
+    def _schur(self, fixed_key: tuple):
+        """H^-1 E and (E^T H^-1 E)^-1 for the coordinates of the fixed masters (cached)."""
+        key = ("schur",) + fixed_key
+        if key in self._factors:
+            self._factors.move_to_end(key)
+            return self._factors[key]
+        _, _, lu = self._factor(())
+        idx = (6 * np.asarray(fixed_key)[:, None] + np.arange(6)).ravel()
+        e = np.zeros((6 * self.n_masters, idx.size))
+        e[idx, np.arange(idx.size)] = 1.0
+        z = lu.solve(e)
+        entry = (idx, z, np.linalg.inv(z[idx]))
+        self._factors[key] = entry
+        if len(self._factors) > 8:
+            self._factors.popitem(last=False)
+        return entry
+
     def _solve(self, deformation: np.ndarray, fixed_values: dict[int, np.ndarray]) -> np.ndarray:
         u = np.zeros((self.n_masters, 6))
         for k, v in fixed_values.items():
             u[k] = v
+        if 0 < len(fixed_values) <= self.SCHUR_MAX_FIXED and len(fixed_values) < self.n_masters:
+            # min ||w (d + B u)||^2 with u_X = v: H u = -g + E lambda, E^T u = v
+            _, a, lu = self._factor(())
+            idx, z, s_inv = self._schur(tuple(sorted(fixed_values)))
+            u0 = lu.solve(-(a.T @ (self._w * deformation.ravel())))
+            lam = s_inv @ (u.ravel()[idx] - u0[idx])
+            return (u0 + z @ lam).reshape(-1, 6)
         cols, a, lu = self._factor(tuple(sorted(fixed_values)))
         if lu is None:
             return u
