@@ -21,12 +21,13 @@ fi
 
 # Reinstall only when the requirements or the packaging change (a stamp of their hash).
 stamp="$VENV/.hexapod-stamp"
-want="$(cat "$HEXAPOD_ROOT/requirements.txt" "$HEXAPOD_ROOT/requirements-ros.txt" \
+want="$(cat "$HEXAPOD_ROOT/requirements.txt" "$HEXAPOD_ROOT/requirements-ros.txt" "$HEXAPOD_ROOT/requirements-nodeps.txt" \
         "$HEXAPOD_ROOT"/src/*/setup.py "$HEXAPOD_ROOT"/src/*/setup.cfg | sha256sum | cut -c1-16)-$system_jazzy"
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   echo "[hexapod_ros] installing into $VENV" >&2
   "$VENV/bin/python" -m pip install -q --upgrade pip "setuptools>=68" wheel >/dev/null
   "$VENV/bin/python" -m pip install -q -r "$HEXAPOD_ROOT/requirements.txt"
+  "$VENV/bin/python" -m pip install -q --no-deps -r "$HEXAPOD_ROOT/requirements-nodeps.txt"
   if [ "$system_jazzy" = 0 ]; then
     "$VENV/bin/python" -m pip install -q -r "$HEXAPOD_ROOT/requirements-ros.txt"
   fi

@@ -1,9 +1,11 @@
 """YAML -> typed dataclasses: every mistake is named by file and key."""
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import pytest
 
-from hexapod_ros.config_loading import ConfigError
+from hexapod_ros.config_loading import ConfigError, load_section
 from hexapod_ros.geometry import HexapodConfig
 
 
@@ -39,3 +41,25 @@ def test_errors_name_the_file_and_key(tmp_path, text, needle):
 def test_missing_file_is_a_config_error(tmp_path):
     with pytest.raises(ConfigError, match="cannot read"):
         HexapodConfig.from_yaml(tmp_path / "nope.yaml")
+
+
+@dataclass(frozen=True)
+class Inner:
+    name: str = "a"
+
+
+@dataclass(frozen=True)
+class Outer:
+    span: tuple[float, int] = (0.0, 0)
+    many: tuple[float, ...] = ()
+    inner: Inner = field(default_factory=Inner)
+
+
+def test_fixed_length_tuples_and_nested_sections_convert_by_position():
+    out = load_section(Outer, {"span": [0.5, 3], "many": [1, 2.5], "inner": {"name": "b"}})
+    assert out.span == (0.5, 3) and isinstance(out.span[1], int)
+    assert out.many == (1.0, 2.5) and out.inner.name == "b"
+    with pytest.raises(ConfigError, match=r"span\[1\]: expected an integer"):
+        load_section(Outer, {"span": [0.5, 2.5]})
+    with pytest.raises(ConfigError, match="span: expected 2 values, got 3"):
+        load_section(Outer, {"span": [1, 2, 3]})
