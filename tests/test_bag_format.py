@@ -481,3 +481,42 @@ def test_cdr_decoder_reads_diagnostics_and_rosbag2_fixture_payloads():
     ours = [(m.topic, decoders[m.topic].decode(m.data)["data" if m.topic == "/topic" else "msg"])
             for m in bag.messages()]
     assert ours == expected and len(ours) == 20
+
+
+def test_chunk_and_message_indexes_point_at_what_they_name(tmp_path):
+    """Indexed readers (Foxglove, rosbag2's seek) jump by these offsets: each chunk index must
+    point at its chunk, each message-index offset at that channel's MessageIndex record, and
+    each entry in it at a Message record of that log time inside the decompressed chunk."""
+    import struct
+
+    import zstandard
+    from mcap.records import Chunk, MessageIndex
+    from mcap.stream_reader import StreamReader
+
+    write_suite_bag(tmp_path / "bag", count=150, chunk_size=3000)
+    path = tmp_path / "bag" / "bag_0.mcap"
+    data = path.read_bytes()
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+
+    def record_at(offset: int):
+        return next(iter(StreamReader(io.BytesIO(data[offset:]), skip_magic=True, emit_chunks=True).records))
+
+    checked = 0
+    for ci in summary.chunk_indexes:
+        chunk = record_at(ci.chunk_start_offset)
+        assert isinstance(chunk, Chunk) and chunk.message_start_time == ci.message_start_time
+        assert ci.chunk_length == 1 + 8 + struct.unpack_from("<Q", data, ci.chunk_start_offset + 1)[0]
+        records = zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+        index_bytes = 0
+        for channel_id, offset in ci.message_index_offsets.items():
+            index = record_at(offset)
+            assert isinstance(index, MessageIndex) and index.channel_id == channel_id
+            index_bytes += 1 + 8 + struct.unpack_from("<Q", data, offset + 1)[0]
+            for log_time, message_offset in index.records:
+                assert records[message_offset] == 0x05  # a Message record starts there
+                channel, _, message_log_time = struct.unpack_from("<HIQ", records, message_offset + 9)
+                assert (channel, message_log_time) == (channel_id, log_time)
+                checked += 1
+        assert index_bytes == ci.message_index_length
+    assert checked == summary.statistics.message_count
