@@ -447,7 +447,8 @@ def recover_bag(path: str | Path) -> RecoveryReport:
         os.replace(tmp, file)
         report.files.append(FileRecovery(str(file), False, len(scan.messages), scan.chunks_read,
                                          scan.file_size - scan.stopped_at, scan.problem, str(damaged)))
-    if path.is_dir() or (bag_dir / METADATA_FILENAME).exists() or file.name.endswith("_0.mcap"):
+    # A bag directory gets its metadata.yaml rebuilt; a lone .mcap elsewhere is left on its own.
+    if path.is_dir() or (bag_dir / METADATA_FILENAME).exists():
         all_files = _mcap_files_in(bag_dir)
         meta, _ = metadata_from_files(all_files)
         old = bag_dir / METADATA_FILENAME
