@@ -330,3 +330,38 @@ def test_record_cli_splits_by_size_without_losing_messages(processes, rclpy_cont
     assert [pose_key(m) for _, m in by_rosbags[POSE_CMD]] == [pose_key(m) for m in sent]
     by_mcap = read_with_mcap_ros2(out)
     assert [pose_key(d) for _, _, d in by_mcap[POSE_CMD]] == [pose_key(m) for m in sent]
+
+
+def test_topic_selection_rules():
+    from hexapod_ros.nodes.recorder_node import TopicSelection
+
+    everything = TopicSelection()
+    assert everything.wants(POSE_CMD) and everything.wants(DIAGNOSTICS)
+    assert not everything.wants("/hexapod/_internal/x")  # hidden unless asked for
+    assert TopicSelection(include_hidden=True).wants("/hexapod/_internal/x")
+    named = TopicSelection(topics=["hexapod/pose_cmd"], exclude_regex="pose")
+    assert named.wants(POSE_CMD)  # named explicitly: the exclusion does not apply
+    assert not named.wants(POSE)
+    regex = TopicSelection(regex=r"^/surface/m\d+/", exclude_regex="joint")
+    assert regex.wants(SURFACE_POSE_CMD) and not regex.wants("/surface/m000/joint_states") and not regex.wants(POSE_CMD)
+    with pytest.raises(ValueError, match="invalid topic regex"):
+        TopicSelection(regex="([")
+
+
+def test_qos_round_trip_and_request_adaptation():
+    from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+
+    from hexapod_ros.bag.rosbag2_metadata import INFINITE_DURATION
+    from hexapod_ros.nodes.recorder_node import adapt_request_to_offers, qos_from_rclpy, qos_to_rclpy
+
+    status = qos_from_rclpy(STATUS_QOS)
+    assert (status.history, status.depth, status.reliability, status.durability) == \
+        ("keep_last", 1, "reliable", "transient_local")
+    assert status.deadline == INFINITE_DURATION  # rclpy's unspecified deadline is "infinite" in a bag
+    replay = qos_to_rclpy(status)
+    assert replay.durability == DurabilityPolicy.TRANSIENT_LOCAL and replay.reliability == ReliabilityPolicy.RELIABLE
+    best_effort = qos_from_rclpy(rclpy.qos.qos_profile_sensor_data)
+    mixed = adapt_request_to_offers([status, best_effort])
+    assert mixed.reliability == ReliabilityPolicy.BEST_EFFORT and mixed.durability == DurabilityPolicy.VOLATILE
+    latched = adapt_request_to_offers([status, status])
+    assert latched.reliability == ReliabilityPolicy.RELIABLE and latched.durability == DurabilityPolicy.TRANSIENT_LOCAL
