@@ -520,3 +520,16 @@ def test_chunk_and_message_indexes_point_at_what_they_name(tmp_path):
                 checked += 1
         assert index_bytes == ci.message_index_length
     assert checked == summary.statistics.message_count
+
+
+def test_recovering_twice_keeps_both_damaged_originals(tmp_path):
+    write_suite_bag(tmp_path / "bag", count=100, chunk_size=2048)
+    path = tmp_path / "bag" / "bag_0.mcap"
+    first_cut = path.read_bytes()[:3000]
+    path.write_bytes(first_cut)
+    recover_bag(tmp_path / "bag")
+    second_cut = path.read_bytes()[:-40]  # the recovered file, cut again
+    path.write_bytes(second_cut)
+    recover_bag(tmp_path / "bag")
+    assert (tmp_path / "bag" / "bag_0.mcap.damaged").read_bytes() == first_cut
+    assert (tmp_path / "bag" / "bag_0.mcap.damaged.1").read_bytes() == second_cut

@@ -218,3 +218,24 @@ def test_topic_selection_publishes_only_the_selected_topics(rclpy_context, tmp_p
     finally:
         only_status.destroy_node()
         only_pose.destroy_node()
+
+
+def test_play_of_a_bag_with_a_damaged_chunk_stops_with_a_clear_message(processes, tmp_path):
+    from hexapod_ros.bag.mcap_reader import McapFile
+
+    writer = BagWriter(tmp_path / "bag", chunk_size=1024)
+    writer.add_topic(POSE_CMD, "geometry_msgs/msg/PoseStamped", [QosProfile()])
+    for i in range(200):
+        writer.write(POSE_CMD, T0 + i * 1_000_000, serialize_message(PoseStamped()))
+    writer.close()
+    path = tmp_path / "bag" / "bag_0.mcap"
+    with McapFile(path) as mcap:
+        victim = sorted(mcap.summary().chunk_indexes, key=lambda c: c.chunk_start_offset)[5]
+    data = bytearray(path.read_bytes())
+    data[victim.chunk_start_offset + 60] ^= 0xFF
+    path.write_bytes(bytes(data))
+    proc = processes.hexapod_ros("play", str(tmp_path / "bag"), "-r", "100")
+    assert proc.wait(timeout=60) == 2
+    err = proc.stderr.read()
+    assert "stopped after" in err and f"chunk at byte {victim.chunk_start_offset}" in err
+    assert "Traceback" not in err

@@ -365,3 +365,13 @@ def test_qos_round_trip_and_request_adaptation():
     assert mixed.reliability == ReliabilityPolicy.BEST_EFFORT and mixed.durability == DurabilityPolicy.VOLATILE
     latched = adapt_request_to_offers([status, status])
     assert latched.reliability == ReliabilityPolicy.RELIABLE and latched.durability == DurabilityPolicy.TRANSIENT_LOCAL
+
+
+def test_record_refuses_a_non_empty_output_directory(processes, tmp_path):
+    (tmp_path / "bag").mkdir()
+    (tmp_path / "bag" / "keep.txt").write_text("earlier data")
+    proc = processes.hexapod_ros("record", "-o", str(tmp_path / "bag"))
+    assert proc.wait(timeout=60) == 2
+    err = proc.stderr.read()
+    assert "already exists and is not empty" in err and "Traceback" not in err
+    assert (tmp_path / "bag" / "keep.txt").read_text() == "earlier data"

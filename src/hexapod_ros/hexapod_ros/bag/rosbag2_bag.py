@@ -441,6 +441,10 @@ def recover_bag(path: str | Path) -> RecoveryReport:
             report.files.append(FileRecovery(str(file), False, problem=f"{exc}; file left as it is"))
             continue
         damaged = file.with_name(file.name + ".damaged")
+        n = 1
+        while damaged.exists():  # never overwrite the copy of an earlier recovery
+            damaged = file.with_name(f"{file.name}.damaged.{n}")
+            n += 1
         tmp = file.with_name(f".{file.name}.recovering")
         _rewrite(scan, tmp, damaged.name)
         os.replace(file, damaged)

@@ -223,7 +223,13 @@ def run_player(args: argparse.Namespace, ros_args: list[str] | None = None) -> i
             stop.wait(args.delay)
         print(f"playing {args.bag}: {', '.join(f'{a} -> {b}' if a != b else a for a, b in node.output_topics.items())}",
               flush=True)
-        result = node.play() if not stop.is_set() else node.result
+        try:
+            result = node.play() if not stop.is_set() else node.result
+        except BagError as exc:
+            # e.g. a damaged chunk in the middle of the bag: say where, keep what was played
+            print(f"hexapod-ros play: stopped after {node.result.total} messages: {exc}", file=sys.stderr)
+            node.destroy_node()
+            return 2
         print(f"published {result.total} messages"
               + (" (stopped)" if result.stopped else ""), flush=True)
         # Give reliable subscribers a moment to acknowledge the last samples before the
