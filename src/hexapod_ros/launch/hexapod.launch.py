@@ -23,7 +23,7 @@ def generate_launch_description():
     pose_command_config = LaunchConfiguration("pose_command_config")
     driver = LifecycleNode(
         package="hexapod_ros", executable="driver_node", name="driver", namespace=namespace,
-        parameters=[{"driver_config": driver_config, "hexapod_config": hexapod_config}], output="screen",
+        parameters=[{"config_file": driver_config, "hexapod_config": hexapod_config}], output="screen",
     )
     pose_command = Node(
         package="hexapod_ros", executable="pose_command_node", name="pose_command", namespace=namespace,

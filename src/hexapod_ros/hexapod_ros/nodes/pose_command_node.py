@@ -3,12 +3,15 @@
 Thin over `hexapod_ros.pose_commander.PoseCommander`. Topics (relative to the namespace):
   sub  pose_cmd      geometry_msgs/PoseStamped   target (frame: base, or home for relative moves)
   sub  joint_states  sensor_msgs/JointState      measured lengths from the driver [m]
+  sub  driver_status diagnostic_msgs/DiagnosticStatus   the driver's state; ERROR -> fault here
   pub  leg_cmd       sensor_msgs/JointState      commanded lengths [m], at the control rate
   pub  pose          geometry_msgs/PoseStamped   platform pose estimated by forward kinematics
   pub  status        diagnostic_msgs/DiagnosticStatus   state (PoseStatus) and reason
   pub  /diagnostics  diagnostic_msgs/DiagnosticArray
-Services: ~/stop, ~/home, ~/recover (std_srvs/Trigger); ~/stop and ~/recover are passed on to
-the driver node's services of the same names.
+Services (std_srvs/Trigger): ~/stop halts the motion now (streaming ends; the axes stop at the
+last sample, at most one control period ahead), ~/home, and ~/recover, which also asks the
+driver to recover. The emergency stop is the driver's own latched ~/stop; a driver that is
+stopped or faulted puts this node in FAULT too, so that one ~/recover here clears both.
 """
 from __future__ import annotations
 
@@ -35,6 +38,9 @@ from hexapod_ros.pose_commander import (
     CommandRejected, PoseCommandConfig, PoseCommander, describe_pose, target_from_message,
 )
 from hexapod_ros.rotations import rpy_to_quaternion
+
+#: Driver motion states (driver_status 'state') in which it refuses leg commands until recovered.
+DRIVER_HALT_STATES = ("fault", "stopped")
 
 _LEVELS = {
     PoseStatus.IDLE: DiagnosticStatus.OK,
@@ -67,11 +73,11 @@ class PoseCommandNode(Node):
         self._diag_pub = self.create_publisher(DiagnosticArray, Topics.DIAGNOSTICS, DIAGNOSTICS_QOS)
         self.create_subscription(PoseStamped, Topics.POSE_CMD, self._on_pose_cmd, COMMAND_QOS)
         self.create_subscription(JointState, Topics.JOINT_STATES, self._on_joint_states, STATE_QOS)
+        self.create_subscription(DiagnosticStatus, Topics.DRIVER_STATUS, self._on_driver_status, STATUS_QOS)
         self.create_service(Trigger, "~/stop", self._on_stop)
         self.create_service(Trigger, "~/home", self._on_home)
         self.create_service(Trigger, "~/recover", self._on_recover)
         ns = self.get_namespace().rstrip("/")
-        self._driver_stop = self.create_client(Trigger, f"{ns}/{driver_name}/stop")
         self._driver_recover = self.create_client(Trigger, f"{ns}/{driver_name}/recover")
         self._status_name = f"{ns}/{node_name}"
         self._published_state: tuple[str, str] | None = None
@@ -108,6 +114,16 @@ class PoseCommandNode(Node):
             self._pose_pub.publish(pose_to_stamped(pose[:3], rpy_to_quaternion(pose[3:]), self._frames.base, msg.header.stamp))
         self._publish_status()
 
+    def _on_driver_status(self, msg: DiagnosticStatus) -> None:
+        # A driver in ERROR (fault, link down) or e-stopped executes nothing we stream: fault
+        # here too, so that the user sees one state and one ~/recover clears both.
+        state = {kv.key: kv.value for kv in msg.values}.get("state", "")
+        if (msg.level == DiagnosticStatus.ERROR or state in DRIVER_HALT_STATES) \
+                and self.commander.state != PoseStatus.FAULT:
+            self.commander.fault(f"driver {state or 'error'}: {msg.message}; call ~/recover")
+            self.get_logger().error(f"fault: driver reports {msg.message}")
+            self._publish_status(force=True)
+
     def _on_tick(self) -> None:
         lengths = self.commander.tick(time.monotonic())
         if lengths is not None:
@@ -117,8 +133,6 @@ class PoseCommandNode(Node):
     # ------------------------------------------------------------------ services
     def _on_stop(self, request, response):
         self.commander.stop(time.monotonic())
-        if self._driver_stop.service_is_ready():
-            self._driver_stop.call_async(Trigger.Request())
         response.success = True
         response.message = "stopped"
         self._publish_status(force=True)
