@@ -188,8 +188,12 @@ def write_report(bag_path: str | Path, out_dir: str | Path) -> ReportResult:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    bag = Bag(bag_path)
-    out = Path(out_dir)
+    # No "1e-11 + 0.99..." offset labels: micrometre errors are read directly off the axis.
+    with plt.rc_context({"axes.formatter.useoffset": False}):
+        return _write_report(plt, Bag(bag_path), Path(out_dir))
+
+
+def _write_report(plt, bag: Bag, out: Path) -> ReportResult:
     out.mkdir(parents=True, exist_ok=True)
     data = collect(bag)
     images: list[tuple[Path, str]] = []
@@ -225,7 +229,8 @@ def write_report(bag_path: str | Path, out_dir: str | Path) -> ReportResult:
             fig, ax = plt.subplots(figsize=(11, 3.5))
             for joint, series in errors.items():
                 if series:
-                    ax.plot([s[0] for s in series], [s[1] * 1e6 for s in series], label=joint)
+                    # nanometre resolution: the float noise below it is not a tracking error
+                    ax.plot([s[0] for s in series], [round(s[1] * 1e6, 3) for s in series], label=joint)
             ax.set_ylabel("measured - commanded [um]")
             ax.set_xlabel("time since bag start [s]")
             ax.grid(True, alpha=0.3)
