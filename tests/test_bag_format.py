@@ -224,6 +224,21 @@ def test_summary_and_data_crcs_are_valid(tmp_path):
     assert data_end.data_section_crc == zlib.crc32(data[:data_end_offset])
     footer_offset = len(data) - 8 - 29
     assert footer.summary_crc == zlib.crc32(data[footer.summary_start:footer_offset + 1 + 8 + 16])
+    # every summary offset names the first record of its group and the group's byte length
+    import struct
+
+    offsets = []
+    pos = footer.summary_offset_start
+    while pos < footer_offset:
+        opcode, length, group_opcode, group_start, group_length = struct.unpack_from("<BQBQQ", data, pos)
+        assert (opcode, length) == (0x0E, 17)
+        offsets.append((group_opcode, group_start, group_length))
+        pos += 9 + length
+    assert {o[0] for o in offsets} == {0x03, 0x04, 0x0B, 0x0D, 0x08}
+    for group_opcode, group_start, group_length in offsets:
+        assert data[group_start] == group_opcode
+        end = group_start + group_length
+        assert end == footer.summary_offset_start or data[end] != group_opcode
 
 
 # -- metadata.yaml --------------------------------------------------------------------------------
