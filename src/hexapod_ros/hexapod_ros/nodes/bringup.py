@@ -35,6 +35,7 @@ class BringupOptions:
     record: bool = True
     record_dir: str | None = None
     sim_args: list[str] = field(default_factory=list)
+    driver_overrides: dict = field(default_factory=dict)  # driver parameters, e.g. {"transport.channel": ...}
 
 
 class HexapodBringup:
@@ -52,7 +53,7 @@ class HexapodBringup:
 
     def start(self) -> None:
         o = self.options
-        overrides = {}
+        overrides = dict(o.driver_overrides)
         if o.hexapod_config:
             overrides["hexapod_config"] = str(o.hexapod_config)
         if o.sim:
@@ -127,6 +128,9 @@ class HexapodBringup:
         finally:
             if self.executor is not None:
                 self.executor.shutdown(timeout_sec=2.0)
+                # the spinning thread must be gone before the nodes and the context are
+                if getattr(self, "_spinner", None) is not None:
+                    self._spinner.join(timeout=5.0)
             for node in (self.pose_command, self.driver, self.recorder):
                 if node is not None:
                     node.destroy_node()
