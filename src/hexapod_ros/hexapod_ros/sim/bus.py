@@ -98,6 +98,10 @@ class SimBus:
         self.hexapods = {h: self._new_hexapod(h, now) for h in ids}
         self.status_period = 1.0 / status_rate
         self.heartbeat_period = 1.0 / heartbeat_rate
+        # deadlines as start + k * period (integer k), so that they do not drift by rounding
+        self._clock_start = now
+        self._status_count = 1
+        self._heartbeat_count = 0
         self.next_status = now + self.status_period
         self.next_heartbeat = now
         self.delay = 0.0  # [s] added to every frame sent
@@ -179,9 +183,11 @@ class SimBus:
                         hexapod.statuses_dropped += 1
                         continue
                     self._emit(out, self.codec.encode_status(hexapod.hexapod_id, index, status), now)
-            self.next_status += self.status_period
+            self._status_count += 1
+            self.next_status = self._clock_start + self._status_count * self.status_period
             if self.next_status <= now:  # fell behind (machine busy): skip, do not burst
-                self.next_status = now + self.status_period
+                self._status_count = int((now - self._clock_start) / self.status_period) + 1
+                self.next_status = self._clock_start + self._status_count * self.status_period
         if now >= self.next_heartbeat:
             for hexapod in self.hexapods.values():
                 if hexapod.silent or hexapod.heartbeat_lost:
@@ -191,9 +197,11 @@ class SimBus:
                 for index in range(AXIS_COUNT):
                     beat = Heartbeat(hexapod.boot_counts[index] & 0xFF, hexapod.heartbeat_counter, uptime)
                     self._emit(out, self.codec.encode_heartbeat(hexapod.hexapod_id, index, beat), now)
-            self.next_heartbeat += self.heartbeat_period
+            self._heartbeat_count += 1
+            self.next_heartbeat = self._clock_start + self._heartbeat_count * self.heartbeat_period
             if self.next_heartbeat <= now:
-                self.next_heartbeat = now + self.heartbeat_period
+                self._heartbeat_count = int((now - self._clock_start) / self.heartbeat_period) + 1
+                self.next_heartbeat = self._clock_start + self._heartbeat_count * self.heartbeat_period
         while self._delayed and self._delayed[0][0] <= now:
             out.append(heapq.heappop(self._delayed)[2])
         self.frames_sent += len(out)

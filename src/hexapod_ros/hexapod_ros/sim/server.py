@@ -7,6 +7,7 @@ controllers and every other open host. The pseudo-terminal serves one host at a 
 from __future__ import annotations
 
 import errno
+import json
 import logging
 import os
 import selectors
@@ -267,7 +268,11 @@ class SlcanServer:
             line, _, rest = bytes(buffer).partition(b"\n")
             buffer[:] = rest
             text = line.decode("utf-8", errors="replace").strip()
-            reply = self.bus.control(text, time.monotonic())
+            if text == "hosts":  # the front end's own state: who is connected, whose channel is open
+                reply = "ok " + json.dumps([{"name": h.name, "open": h.channel.is_open, "tx_dropped": h.tx_dropped}
+                                            for h in self.hosts if not (h is self._pty_host and self._pty_idle)])
+            else:
+                reply = self.bus.control(text, time.monotonic())
             log.info("control: %s -> %s", text, reply[:120])
             try:
                 sock.setblocking(True)
