@@ -32,3 +32,4 @@ manager:
   publish_period: 0.5         # [s] surface state and /diagnostics
   frame_id: hexapod_base      # frame of every pose_cmd (absolute platform pose in the base)
   refit_on_fault: true        # re-fit the healthy masters around a faulted/silent one
+  resend_period: 1.0          # [s] re-send a command neither reached nor reported as the master's target

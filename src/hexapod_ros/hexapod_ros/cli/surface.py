@@ -42,6 +42,7 @@ def register(subparsers) -> None:
     sweep.add_argument("--step", type=float, default=15.0, metavar="DEG")
     sweep.add_argument("--json", action="store_true")
     sweep.set_defaults(func=run_sweep)
+    register_run(sub)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 
@@ -170,3 +171,33 @@ def run_sweep(args) -> int:
         print(f"{r['elevation_deg']:10.1f}{r['rms_before'] * 1e6:17.3f}{r['efficiency_before']:12.6f}"
               f"{r['rms_after'] * 1e6:16.4f}{r['efficiency_after']:12.6f}")
     return 0
+
+
+def register_run(sub) -> None:
+    run = sub.add_parser("run", help="the simulated surface end to end: group processes + manager, an elevation "
+                         "sweep, RMS and efficiency before/after, optionally recorded to MCAP")
+    run.add_argument("--elevations", type=float, nargs="+", default=[15.0, 30.0, 45.0, 60.0, 75.0, 90.0])
+    run.add_argument("--groups", type=int, default=2, help="group processes (sector controllers)")
+    run.add_argument("--diameter", type=float, default=0.0, help="layout diameter [m] (0 = configured)")
+    run.add_argument("--control-rate", type=float, default=5.0, help="[Hz] leg commands and controller statuses")
+    run.add_argument("--record", metavar="BAG_DIR", default=None, help="record /surface/** and /diagnostics to MCAP")
+    run.add_argument("--json", action="store_true")
+    run.set_defaults(func=run_run)
+
+
+def run_run(args) -> int:
+    import os
+
+    from hexapod_ros.nodes.surface_sim import run_sweep
+
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    result = run_sweep(args.elevations, groups=args.groups, diameter=args.diameter, control_rate=args.control_rate,
+                       record=args.record, log=(lambda *a: None) if args.json else print)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        if result["synthetic_gravity"]:
+            print("gravity table: SYNTHETIC (config/surface_gravity_synthetic.yaml), not a real dish")
+        print(f"max bus utilisation {100 * result['max_bus_utilisation']:.1f}%, group step time max "
+              f"{result['group_step_time_max_s'] * 1e3:.0f} ms at {result['control_rate_hz']:g} Hz")
+    return 0 if all(r["all_reached"] for r in result["rows"]) else 1

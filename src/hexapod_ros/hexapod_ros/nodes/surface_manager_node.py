@@ -156,7 +156,13 @@ class SurfaceManagerNode(Node):
 
     def _on_status(self, k: int, msg: DiagnosticStatus) -> None:
         values = {kv.key: kv.value for kv in msg.values}
-        self.core.on_status(k, status_state(msg.message, values), values.get("reason", ""), time.monotonic())
+        target = None
+        try:
+            target = json.loads(values["target"]) if values.get("target") else None
+        except ValueError:
+            pass
+        self.core.on_status(k, status_state(msg.message, values), values.get("reason", ""), time.monotonic(),
+                            target if isinstance(target, list) else None)
 
     # ------------------------------------------------------------------ outputs
     def _send(self, commands: dict[int, np.ndarray]) -> None:
@@ -169,6 +175,7 @@ class SurfaceManagerNode(Node):
         if self.core.needs_refit(now):
             # a master went away or came back: re-fit the others around it, never wait for it
             self._send(self.core.update(now))
+        self._send(self.core.resends(now))
         self.publish_state(now)
 
     def publish_state(self, now: float | None = None) -> None:
@@ -210,7 +217,7 @@ class SurfaceManagerNode(Node):
         return response
 
     def _on_park(self, request, response):
-        self._send(self.core.park())
+        self._send(self.core.park(time.monotonic()))
         response.success, response.message = True, f"parked: {self.model.n_masters} masters commanded home"
         return response
 

@@ -60,6 +60,8 @@ class ManagerConfig:
     position_tolerance [m] and angle_tolerance [rad]: a master whose reported pose is this close
     to its command has reached it. status_timeout [s]: a master that sent neither pose nor status
     for this long is silent. publish_period [s]: surface state and /diagnostics cadence.
+    resend_period [s]: a command neither reached nor reported as the master's target after this
+    long is sent again (a lost sample, a subscriber not yet matched).
     frame_id: frame of every pose_cmd (the hexapod's base frame; poses are absolute in it).
     """
 
@@ -69,11 +71,13 @@ class ManagerConfig:
     publish_period: float = 0.5
     frame_id: str = "hexapod_base"
     refit_on_fault: bool = True
+    resend_period: float = 1.0
 
     def validate(self) -> None:
         require(self.position_tolerance > 0 and self.angle_tolerance > 0, "manager tolerances must be > 0")
         require(self.status_timeout > 0 and self.publish_period > 0, "manager periods must be > 0 s")
         require(bool(self.frame_id), "manager.frame_id must not be empty")
+        require(self.resend_period > 0, "manager.resend_period must be > 0 s")
 
 
 @dataclass(frozen=True)

@@ -49,6 +49,8 @@ class MasterTrack:
     status: str = ""
     reason: str = ""
     status_time: float | None = None
+    command_time: float | None = None
+    reported_target: np.ndarray | None = None  # the target the master says it accepted
 
 
 @dataclass
@@ -138,9 +140,29 @@ class SurfaceManager:
         t.pose = np.asarray(pose, dtype=float).copy()
         t.pose_time = now
 
-    def on_status(self, master: int, state: str, reason: str, now: float) -> None:
+    def on_status(self, master: int, state: str, reason: str, now: float, target=None) -> None:
+        """A status: its PoseStatus state, reason, and (if the master says) its accepted target (6,)."""
         t = self.tracks[master]
         t.status, t.reason, t.status_time = state, reason, now
+        if target is not None and len(target) == 6:
+            t.reported_target = np.asarray(target, dtype=float)
+
+    def resends(self, now: float) -> dict[int, np.ndarray]:
+        """Commands to send again: a command can be lost (a subscriber not yet matched, a
+        dropped sample), so a master that after `resend_period` neither reached its command
+        nor reports it as its target gets it again. Unavailable masters are left alone."""
+        out = {}
+        for k, t in enumerate(self.tracks):
+            if t.command is None or t.command_time is None or now - t.command_time < self.config.resend_period:
+                continue
+            state = self.master_state(k, now)
+            if state in UNAVAILABLE or state == REACHED:
+                continue
+            if t.reported_target is not None and self._within_tolerance(t.reported_target, t.command):
+                continue  # accepted, on its way
+            t.command_time = now
+            out[k] = t.command.copy()
+        return out
 
     def master_state(self, master: int, now: float) -> str:
         t = self.tracks[master]
@@ -194,6 +216,7 @@ class SurfaceManager:
                 continue
             pose = self.solution.master_poses[k].copy()
             self.tracks[k].command = pose
+            self.tracks[k].command_time = now
             out[k] = pose
         return out
 
@@ -207,12 +230,13 @@ class SurfaceManager:
         if self.mode == ACTIVE:
             self.mode = HELD
 
-    def park(self) -> dict[int, np.ndarray]:
+    def park(self, now: float | None = None) -> dict[int, np.ndarray]:
         """Every master home (the nominal paraboloid without corrections); stays parked."""
         self.mode = PARKED
         out = {}
         for k in range(self.n_masters):
             self.tracks[k].command = self.home.copy()
+            self.tracks[k].command_time = now
             out[k] = self.home.copy()
         return out
 

@@ -1,0 +1,170 @@
+"""The simulated surface end to end: group processes (sector controllers) + the surface manager,
+an elevation sweep, per elevation the RMS and efficiency before and after correction and the
+measured cycle time, optionally everything recorded to MCAP by `hexapod-ros record`.
+
+Process layout: `groups` child processes `python -m hexapod_ros.nodes.surface_group_node`, each
+serving a contiguous range of masters; the manager runs in this process. Children get this
+process's environment (ROS_DOMAIN_ID, ROS_AUTOMATIC_DISCOVERY_RANGE) and are stopped by pid.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import yaml
+
+from hexapod_ros.config_loading import default_config_path
+
+
+def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> None:
+    """SIGINT, then SIGTERM, then SIGKILL, to this one pid."""
+    for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
+        if proc.poll() is not None:
+            return
+        try:
+            proc.send_signal(sig)
+            proc.wait(wait)
+            return
+        except (subprocess.TimeoutExpired, ProcessLookupError):
+            continue
+
+
+def split_masters(n_masters: int, groups: int) -> list[tuple[int, int]]:
+    """Contiguous (first, count) ranges, as even as possible."""
+    groups = max(1, min(groups, n_masters))
+    base, extra = divmod(n_masters, groups)
+    out, first = [], 0
+    for g in range(groups):
+        count = base + (1 if g < extra else 0)
+        out.append((first, count))
+        first += count
+    return out
+
+
+def run_sweep(elevations, groups: int = 2, diameter: float = 0.0, control_rate: float = 5.0,
+              record: str | None = None, settle_timeout: float = 120.0, startup_timeout: float = 120.0,
+              log=print) -> dict:
+    """Run the sweep (see the module text); returns a JSON-ready dict of rows and measurements."""
+    import numpy as np
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from std_msgs.msg import Float64, String
+
+    from hexapod_msgs_py.qos import COMMAND_QOS, STATUS_QOS
+    from hexapod_ros.nodes.surface_manager_node import SurfaceManagerNode, build_model
+    from hexapod_ros.surface.manager import REACHED
+
+    model, cfg = build_model(diameter=diameter)
+    ranges = split_masters(model.n_masters, groups)
+    tmp = tempfile.TemporaryDirectory(prefix="surface_sim_")
+    data = yaml.safe_load(default_config_path("surface.yaml").read_text())
+    data["model"]["gravity_table"] = str(default_config_path(cfg.model.gravity_table))
+    data["manager"]["publish_period"] = 0.25
+    surface_yaml = Path(tmp.name) / "surface.yaml"
+    surface_yaml.write_text(yaml.safe_dump(data))
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    children: list[subprocess.Popen] = []
+    context = Context()
+    result = {"masters": model.n_masters, "slaves": model.n_slaves, "panels": model.n_panels,
+              "groups": [{"name": f"sector{g}", "first": a, "count": n} for g, (a, n) in enumerate(ranges)],
+              "control_rate_hz": control_rate, "wavelength": model.ruze.wavelength,
+              "synthetic_gravity": bool(model.gravity and model.gravity.synthetic), "rows": []}
+    try:
+        if record:
+            children.append(subprocess.Popen([sys.executable, "-m", "hexapod_ros.cli.main", "record", "-o", record,
+                                              "-e", "^/surface/|^/diagnostics$"], env=env, start_new_session=True))
+        for g, (first, count) in enumerate(ranges):
+            children.append(subprocess.Popen(
+                [sys.executable, "-m", "hexapod_ros.nodes.surface_group_node", "--ros-args", "-r", f"__node:=sector{g}",
+                 "-p", f"first_master:={first}", "-p", f"master_count:={count}", "-p", f"control_rate:={control_rate}"],
+                env=env, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True))
+        rclpy.init(context=context)
+        t_start = time.monotonic()
+        manager = SurfaceManagerNode(context=context, model=model, parameter_overrides=[
+            Parameter("surface_config", value=str(surface_yaml))])
+        probe = rclpy.create_node("surface_sim_probe", namespace="/surface", context=context)
+        loads: dict[str, list] = {}
+        for g in range(len(ranges)):
+            probe.create_subscription(String, f"/surface/sector{g}/bus_load",
+                                      lambda m, g=g: loads.__setitem__(f"sector{g}", json.loads(m.data)), STATUS_QOS)
+        elevation_pub = probe.create_publisher(Float64, "elevation", COMMAND_QOS)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(manager)
+        executor.add_node(probe)
+        core = manager.core
+
+        def all_reached() -> bool:
+            return all(s == REACHED for s in core.states(time.monotonic()))
+
+        def spin_until(pred, timeout) -> bool:
+            deadline = time.monotonic() + timeout
+            while time.monotonic() < deadline:
+                if pred():
+                    return True
+                executor.spin_once(timeout_sec=0.02)
+                for proc in children:
+                    if proc.poll() is not None:
+                        err = proc.stderr.read() if proc.stderr else ""
+                        raise RuntimeError(f"child {proc.args[:4]} exited with {proc.returncode}: {err[-2000:]}")
+            return pred()
+
+        if not spin_until(lambda: all(t.status_time is not None for t in core.tracks), startup_timeout):
+            missing = [k for k, t in enumerate(core.tracks) if t.status_time is None]
+            raise RuntimeError(f"masters {missing[:10]}... never reported within {startup_timeout} s")
+        result["startup_s"] = time.monotonic() - t_start
+        log(f"{model.n_masters} masters up in {len(ranges)} group process(es) after {result['startup_s']:.1f} s")
+        for el in elevations:
+            d = model.deformation(float(el))
+            expected = model.fit(d)
+            before = model.rms(d)
+            t0 = time.monotonic()
+            sent = False
+            # publish until the manager has the elevation (its commands match the fit), then wait
+            while not sent and time.monotonic() - t0 < settle_timeout:
+                elevation_pub.publish(Float64(data=float(el)))
+                spin_until(lambda: core.elevation_deg == float(el), 0.5)
+                sent = core.elevation_deg == float(el)
+            t_commanded = time.monotonic()
+            if os.environ.get("SURFACE_SIM_DEBUG"):
+                for _ in range(40):
+                    spin_until(lambda: False, 0.5)
+                    st = core.states(time.monotonic())
+                    log(f"  +{time.monotonic() - t0:.1f}s " + str({k: st.count(k) for k in set(st)}))
+                    if all(x == REACHED for x in st):
+                        break
+            ok = spin_until(all_reached, settle_timeout)
+            t_done = time.monotonic()
+            state = core.state(t_done)
+            row = {"elevation_deg": float(el), "rms_before": before, "efficiency_before": model.efficiency(before),
+                   "rms_after": state.rms, "efficiency_after": state.efficiency, "rms_commanded": expected.rms,
+                   "all_reached": ok, "cycle_s": t_done - t0, "command_to_reached_s": t_done - t_commanded,
+                   "unavailable": state.unavailable_masters}
+            result["rows"].append(row)
+            log(f"{el:6.1f} deg  RMS {before * 1e6:9.3f} -> {state.rms * 1e6:8.4f} um   efficiency "
+                f"{row['efficiency_before']:.5f} -> {state.efficiency:.5f}   cycle {row['cycle_s']:.2f} s"
+                + ("" if ok else "  (NOT all reached)"))
+        spin_until(lambda: len(loads) == len(ranges), 5.0)
+        result["bus_loads"] = loads
+        result["max_bus_utilisation"] = max((r["utilisation"] for rows in loads.values() for r in rows), default=None)
+        result["group_step_time_max_s"] = max((r.get("step_time_max_s", 0.0) for rows in loads.values() for r in rows),
+                                              default=None)
+        executor.remove_node(manager)
+        executor.remove_node(probe)
+        manager.destroy_node()
+        probe.destroy_node()
+        executor.shutdown()
+        return result
+    finally:
+        for proc in reversed(children):
+            _stop(proc)
+        if context.ok():
+            rclpy.shutdown(context=context)
+        tmp.cleanup()

@@ -1,0 +1,71 @@
+"""The surface manager's pure core: master states from what they report, lost commands re-sent."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hexapod_ros.surface.config import ManagerConfig
+from hexapod_ros.surface.layout import LayoutConfig, generate_layout
+from hexapod_ros.surface.manager import FAULTED, MOVING, REACHED, REJECTED, SILENT, SurfaceManager, status_state
+from hexapod_ros.surface.model import SurfaceModel
+
+MODEL = SurfaceModel.from_config(layout=generate_layout(LayoutConfig(diameter=6.0, central_hole_diameter=0.0)))
+CFG = ManagerConfig(status_timeout=2.0, resend_period=1.0)
+
+
+def _manager():
+    m = SurfaceManager(MODEL, CFG, start_time=0.0)
+    m.set_elevation(70.0)
+    return m
+
+
+def test_states_from_reports_and_timeouts():
+    m = _manager()
+    cmds = m.update(0.0)
+    assert sorted(cmds) == list(range(7))
+    m.on_pose(0, cmds[0] + [2e-6, 0, 0, 0, 0, 0], 0.5)  # within 5 um
+    m.on_status(0, "idle", "", 0.5)
+    m.on_pose(1, cmds[1] + [1e-5, 0, 0, 0, 0, 0], 0.5)  # 10 um away
+    m.on_status(1, "moving", "", 0.5)
+    m.on_status(2, "fault", "driver: v1: stall", 0.5)
+    m.on_status(3, "rejected", "outside the workspace", 0.5)
+    for k in (4, 5):
+        m.on_status(k, "idle", "", 0.5)
+    states = m.states(1.0)
+    assert states[:4] == [REACHED, MOVING, FAULTED, REJECTED]
+    assert states[6] == MOVING  # never reported yet, not yet timed out
+    assert m.states(2.6)[6] == SILENT and m.states(2.6)[0] == SILENT  # 2 s without anything
+    assert status_state("rejected: rejected: too far", {}) == "rejected"
+    assert status_state("anything", {"state": "moving"}) == "moving"
+
+
+def test_lost_commands_are_resent_and_accepted_ones_are_not():
+    m = _manager()
+    cmds = m.update(0.0)
+    for k in range(7):
+        m.on_status(k, "idle", "", 0.2)  # statuses, but nobody took the command
+    m.on_status(3, "moving", "", 0.3, target=list(cmds[3]))  # 3 accepted it
+    assert m.resends(0.5) == {}  # too early
+    again = m.resends(1.1)
+    assert sorted(again) == [0, 1, 2, 4, 5, 6]
+    assert again[0] == pytest.approx(cmds[0])
+    assert m.resends(1.5) == {}  # the period restarts
+    m.on_pose(0, cmds[0], 1.6)
+    assert 0 not in m.resends(2.2)  # reached
+
+
+def test_unavailable_masters_are_held_in_the_refit():
+    m = _manager()
+    m.update(0.0)
+    m.on_status(2, "fault", "stall", 0.1)
+    for k in (0, 1, 3, 4, 5, 6):
+        m.on_status(k, "idle", "", 0.1)
+    assert m.needs_refit(0.2)
+    cmds = m.update(0.2)
+    assert 2 not in cmds
+    expected = MODEL.fit(MODEL.deformation(70.0), fixed={2: np.zeros(6)})
+    for k, pose in cmds.items():
+        assert pose == pytest.approx(expected.master_poses[k])
+    state = m.state(0.3)
+    assert state.unavailable_masters == [2]
+    assert state.affected_slaves == [i for i, s in enumerate(MODEL.layout.slaves) if 2 in s.masters]
