@@ -119,6 +119,11 @@ def run_sweep(elevations, groups: int = 2, diameter: float = 0.0, control_rate: 
         if not spin_until(lambda: all(t.status_time is not None for t in core.tracks), startup_timeout):
             missing = [k for k, t in enumerate(core.tracks) if t.status_time is None]
             raise RuntimeError(f"masters {missing[:10]}... never reported within {startup_timeout} s")
+        if record:
+            # the recorder subscribes to what it discovers: wait until it has the inputs and commands
+            last = f"/surface/m{model.n_masters - 1:03d}/pose_cmd"
+            spin_until(lambda: probe.count_subscribers("/surface/elevation") >= 2
+                       and probe.count_subscribers(last) >= 2, startup_timeout)
         result["startup_s"] = time.monotonic() - t_start
         log(f"{model.n_masters} masters up in {len(ranges)} group process(es) after {result['startup_s']:.1f} s")
         for el in elevations:
@@ -152,6 +157,8 @@ def run_sweep(elevations, groups: int = 2, diameter: float = 0.0, control_rate: 
                 f"{row['efficiency_before']:.5f} -> {state.efficiency:.5f}   cycle {row['cycle_s']:.2f} s"
                 + ("" if ok else "  (NOT all reached)"))
         spin_until(lambda: len(loads) == len(ranges), 5.0)
+        if record:
+            spin_until(lambda: False, 1.5)  # the last states and diagnostics into the bag
         result["bus_loads"] = loads
         result["max_bus_utilisation"] = max((r["utilisation"] for rows in loads.values() for r in rows), default=None)
         result["group_step_time_max_s"] = max((r.get("step_time_max_s", 0.0) for rows in loads.values() for r in rows),
