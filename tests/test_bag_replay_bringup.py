@@ -1,0 +1,121 @@
+"""Replaying a recorded pose_cmd stream into a fresh simulated bringup reproduces the same step
+counts: record the commands sent to bringup #1 (`hexapod-ros record`), then play the bag into a
+new `hexapod-ros bringup --sim` and compare the final step counters of the two."""
+from __future__ import annotations
+
+import signal
+
+import pytest
+
+from conftest import wait_for
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+rclpy = pytest.importorskip("rclpy")
+pytest.importorskip("hexapod_ros.cli.bringup")
+from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
+from geometry_msgs.msg import PoseStamped  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from std_msgs.msg import Int32MultiArray  # noqa: E402
+
+from hexapod_msgs_py.names import PoseStatus  # noqa: E402
+from hexapod_msgs_py.qos import COMMAND_QOS, STATE_QOS, STATUS_QOS  # noqa: E402
+
+NS = "/hexapod"
+TARGETS = [(0.004, 0.0, 0.002), (-0.003, 0.002, -0.001), (0.0, -0.004, 0.003)]  # [m] from home
+
+
+class HexapodWatcher:
+    """Subscribes to a bringup's status and step counters; spins its own executor."""
+
+    def __init__(self, context, name: str) -> None:
+        self.node = Node(name, context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.states: list[str] = []
+        self.steps: list[list[int]] = []
+        self.node.create_subscription(DiagnosticStatus, f"{NS}/status", lambda m: self.states.append(m.message), STATUS_QOS)
+        self.node.create_subscription(Int32MultiArray, f"{NS}/step_states", lambda m: self.steps.append(list(m.data)),
+                                      STATE_QOS)
+        self.pose_cmd = self.node.create_publisher(PoseStamped, f"{NS}/pose_cmd", COMMAND_QOS)
+
+    def wait(self, predicate, timeout: float) -> bool:
+        return wait_for(predicate, timeout, spin=lambda: self.executor.spin_once(timeout_sec=0.05))
+
+    def idle_with_steps(self) -> bool:
+        return bool(self.states) and self.states[-1] == PoseStatus.IDLE and bool(self.steps)
+
+    def settled(self, samples: int = 10) -> bool:
+        """Idle, and the last `samples` step counters the driver published are all the same
+        ("idle" means within the reached tolerance, which can be a step or two before the end)."""
+        return self.idle_with_steps() and len(self.steps) >= samples and \
+            all(s == self.steps[-1] for s in self.steps[-samples:])
+
+    def close(self) -> None:
+        self.executor.shutdown(timeout_sec=1)
+        self.node.destroy_node()
+
+
+def command(x: float, y: float, z: float) -> PoseStamped:
+    m = PoseStamped()
+    m.header.frame_id = "hexapod_home"
+    m.pose.position.x, m.pose.position.y, m.pose.position.z = x, y, z
+    m.pose.orientation.w = 1.0
+    return m
+
+
+def final_steps_of(target) -> list[int]:
+    """Step counters of the pose home + `target` (no rotation), from the kinematics core."""
+    import numpy as np
+
+    from hexapod_ros.kinematics import Hexapod
+
+    hexapod = Hexapod.from_config()
+    pose = np.concatenate([hexapod.home_pose[:3] + np.asarray(target), [0.0, 0.0, 0.0]])
+    return [int(n) for n in hexapod.to_steps(hexapod.inverse(pose))]
+
+
+def start_bringup(processes, watcher: HexapodWatcher):
+    proc = processes.hexapod_ros("bringup", "--sim", "--no-record", "--namespace", NS)
+    assert watcher.wait(lambda: watcher.idle_with_steps() and watcher.pose_cmd.get_subscription_count() >= 1
+                        or proc.poll() is not None, timeout=90)
+    assert proc.poll() is None, proc.stdout.read()[-3000:]
+    return proc
+
+
+def test_replayed_pose_cmd_stream_reproduces_the_step_counts(processes, rclpy_context, tmp_path):
+    bag = tmp_path / "pose_cmd_bag"
+    watcher = HexapodWatcher(rclpy_context, "replay_watcher_1")
+    try:
+        first = start_bringup(processes, watcher)
+        recorder = processes.hexapod_ros("record", "-o", str(bag), f"{NS}/pose_cmd")
+        assert watcher.wait(lambda: watcher.pose_cmd.get_subscription_count() >= 2, timeout=60)
+        assert watcher.wait(watcher.settled, timeout=60)
+        home_steps = watcher.steps[-1]
+        for target in TARGETS:
+            moved = len(watcher.states)
+            watcher.pose_cmd.publish(command(*target))
+            assert watcher.wait(lambda: PoseStatus.MOVING in watcher.states[moved:] and watcher.settled(),
+                                timeout=60), watcher.states[-5:]
+        expected = watcher.steps[-1]
+        assert expected == final_steps_of(TARGETS[-1])  # where the last command must end
+        assert expected != home_steps
+        recorder.send_signal(signal.SIGINT)
+        assert recorder.wait(timeout=30) == 0
+        processes.stop(first)
+    finally:
+        watcher.close()
+
+    watcher = HexapodWatcher(rclpy_context, "replay_watcher_2")
+    try:
+        start_bringup(processes, watcher)
+        assert watcher.wait(watcher.settled, timeout=60)
+        assert watcher.steps[-1] == home_steps  # a fresh simulator starts where the first did
+        player = processes.hexapod_ros("play", str(bag), "--wait-for-subscribers", "30")
+        assert player.wait(timeout=120) == 0, player.stderr.read()
+        assert "published 3 messages" in player.stdout.read()
+        watcher.wait(lambda: watcher.settled() and watcher.steps[-1] == expected, timeout=60)
+        assert watcher.steps[-1] == expected
+    finally:
+        watcher.close()
