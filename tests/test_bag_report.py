@@ -83,6 +83,27 @@ def test_collect_pulls_actuators_faults_and_surface_values(tmp_path):
     assert data.surface["efficiency"][-1][1] == pytest.approx(0.59)
 
 
+def test_commands_in_the_home_frame_are_compared_in_the_base_frame(tmp_path):
+    from hexapod_ros.bag.report import home_frame_origins
+
+    ser = rclpy_serialization.serialize_message
+    w = BagWriter(tmp_path / "bag")
+    w.add_topic("/hexapod/pose_cmd", "geometry_msgs/msg/PoseStamped", [QosProfile()])
+    w.add_topic("/hexapod/pose", "geometry_msgs/msg/PoseStamped", [QosProfile()])
+    cmd = pose(0.002, 0.001)
+    cmd.header.frame_id = "hexapod_home"  # relative to home
+    w.write("/hexapod/pose_cmd", T0, ser(cmd))
+    measured = pose(0.002, 0.251 + 3e-6)
+    measured.header.frame_id = "hexapod_base"
+    w.write("/hexapod/pose", T0 + 1, ser(measured))
+    w.close()
+    origins = home_frame_origins()
+    assert origins == {"hexapod_home": (0.0, 0.0, 0.25)}  # the shipped config/hexapod.yaml
+    data = collect(Bag(tmp_path / "bag"), origins)
+    (t, position_error, angle_error), = pose_errors(data.pose_cmd["/hexapod"], data.pose["/hexapod"])
+    assert position_error == pytest.approx(3e-6, abs=1e-12) and angle_error == pytest.approx(0.0)
+
+
 def test_report_writes_pngs_and_an_html_page_that_shows_them(tmp_path):
     suite_bag(tmp_path / "bag")
     result = write_report(tmp_path / "bag", tmp_path / "report")

@@ -43,9 +43,12 @@ def _namespace(topic: str) -> str:
     return topic.rsplit("/", 1)[0] or "/"
 
 
-def _pose_tuple(msg: dict) -> tuple:
+def _pose_tuple(msg: dict, frame_origins: dict[str, tuple[float, float, float]]) -> tuple:
+    """(x, y, z, qx, qy, qz, qw) in the base frame: a pose in a frame of `frame_origins` (the
+    home frame, whose axes are the base's) is shifted by that frame's origin [m]."""
     p, o = msg["pose"]["position"], msg["pose"]["orientation"]
-    return (p["x"], p["y"], p["z"], o["x"], o["y"], o["z"], o["w"])
+    ox, oy, oz = frame_origins.get(msg.get("header", {}).get("frame_id", ""), (0.0, 0.0, 0.0))
+    return (p["x"] + ox, p["y"] + oy, p["z"] + oz, o["x"], o["y"], o["z"], o["w"])
 
 
 def _walk_numbers(value, prefix: str, out: dict[str, float]) -> None:
@@ -79,8 +82,10 @@ def _surface_values(msg: dict) -> dict[str, float]:
     return out
 
 
-def collect(bag: Bag) -> ReportData:
-    """Decode the topics the report plots; topics it cannot decode are listed, not fatal."""
+def collect(bag: Bag, frame_origins: dict[str, tuple[float, float, float]] | None = None) -> ReportData:
+    """Decode the topics the report plots; topics it cannot decode are listed, not fatal.
+    `frame_origins`: frame id -> origin [m] in the base frame (e.g. the home frame's)."""
+    frame_origins = frame_origins or {}
     data = ReportData()
     start = bag.metadata.starting_time
     decoders: dict[str, MessageDecoder | None] = {}
@@ -115,7 +120,7 @@ def collect(bag: Bag) -> ReportData:
                 for joint, position in zip(msg.get("name", []), msg["position"]):
                     target[ns][joint].append((t, position))
             elif leaf in ("pose_cmd", "pose") and "pose" in msg:
-                (data.pose_cmd if leaf == "pose_cmd" else data.pose)[ns].append((t, _pose_tuple(msg)))
+                (data.pose_cmd if leaf == "pose_cmd" else data.pose)[ns].append((t, _pose_tuple(msg, frame_origins)))
             elif leaf in ("status", "driver_status") and "message" in msg:
                 level = int(msg.get("level", 0))
                 if msg["message"] in FAULT_STATES or level >= 2:
@@ -181,8 +186,18 @@ class ReportResult:
     notes: list[str]
 
 
-def write_report(bag_path: str | Path, out_dir: str | Path) -> ReportResult:
-    """Write PNG plots and `index.html` for the bag at `bag_path` into `out_dir`."""
+def home_frame_origins(hexapod_config: str | Path | None = None) -> dict[str, tuple[float, float, float]]:
+    """{home frame id: home position [m]} of the hexapod configuration (default: the shipped
+    config/hexapod.yaml), so commands relative to home compare with absolute poses."""
+    from hexapod_ros.kinematics import Hexapod
+
+    hexapod = Hexapod.from_config(hexapod_config)
+    return {hexapod.config.frames.home: tuple(float(v) for v in hexapod.home_pose[:3])}
+
+
+def write_report(bag_path: str | Path, out_dir: str | Path, hexapod_config: str | Path | None = None) -> ReportResult:
+    """Write PNG plots and `index.html` for the bag at `bag_path` into `out_dir`; poses given
+    in the home frame are placed with the home pose of `hexapod_config`."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -190,12 +205,12 @@ def write_report(bag_path: str | Path, out_dir: str | Path) -> ReportResult:
 
     # No "1e-11 + 0.99..." offset labels: micrometre errors are read directly off the axis.
     with plt.rc_context({"axes.formatter.useoffset": False}):
-        return _write_report(plt, Bag(bag_path), Path(out_dir))
+        return _write_report(plt, Bag(bag_path), Path(out_dir), home_frame_origins(hexapod_config))
 
 
-def _write_report(plt, bag: Bag, out: Path) -> ReportResult:
+def _write_report(plt, bag: Bag, out: Path, frame_origins: dict) -> ReportResult:
     out.mkdir(parents=True, exist_ok=True)
-    data = collect(bag)
+    data = collect(bag, frame_origins)
     images: list[tuple[Path, str]] = []
     notes: list[str] = []
 
@@ -253,6 +268,8 @@ def _write_report(plt, bag: Bag, out: Path) -> ReportResult:
             errors = pose_errors(data.pose_cmd[ns], data.pose[ns])
             ax_p.plot([e[0] for e in errors], [e[1] * 1e6 for e in errors], label=ns)
             ax_a.plot([e[0] for e in errors], [e[2] * 1e3 for e in errors], label=ns)
+        # symlog: millimetres during a move and micrometres at rest both readable
+        ax_p.set_yscale("symlog", linthresh=1.0)
         ax_p.set_ylabel("position error [um]")
         ax_a.set_ylabel("angle error [mrad]")
         ax_a.set_xlabel("time since bag start [s]")

@@ -22,8 +22,9 @@ def _errors():
     from hexapod_ros.bag.mcap_format import McapFormatError
     from hexapod_ros.bag.rosbag2_bag import BagError
     from hexapod_ros.bag.rosbag2_metadata import MetadataError
+    from hexapod_ros.config_loading import ConfigError
 
-    return (BagError, McapFormatError, MetadataError, OSError)
+    return (BagError, McapFormatError, MetadataError, ConfigError, OSError)
 
 
 def _info(args) -> int:
@@ -44,7 +45,7 @@ def _report(args) -> int:
     bag = Path(args.bag)
     output = Path(args.output) if args.output else (bag if bag.is_dir() else bag.parent) / "report"
     try:
-        result = write_report(bag, output)
+        result = write_report(bag, output, args.hexapod_config)
     except _errors() as exc:
         return _fail("report", exc)
     for image in result.images:
@@ -87,6 +88,8 @@ def register(subparsers) -> None:
     report = sub.add_parser("report", help="PNG plots and an HTML page from a bag")
     report.add_argument("bag", help="bag directory or .mcap file")
     report.add_argument("-o", "--output", help="directory for the report (default: <bag>/report)")
+    report.add_argument("--hexapod-config", help="hexapod YAML whose home pose places commands given in the home "
+                                                 "frame (default: the shipped config/hexapod.yaml)")
     report.set_defaults(func=_report)
     recover = sub.add_parser("recover", help="recover a killed or truncated recording")
     recover.add_argument("bag", help="bag directory or .mcap file")
