@@ -104,6 +104,24 @@ def test_commands_in_the_home_frame_are_compared_in_the_base_frame(tmp_path):
     assert position_error == pytest.approx(3e-6, abs=1e-12) and angle_error == pytest.approx(0.0)
 
 
+def test_surface_figures_come_from_the_surface_summary_json(tmp_path):
+    from std_msgs.msg import String
+
+    ser = rclpy_serialization.serialize_message
+    w = BagWriter(tmp_path / "bag")
+    w.add_topic("/surface/surface_summary", "std_msgs/msg/String", [QosProfile()])
+    w.add_topic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", [QosProfile()])
+    for k in range(5):
+        summary = {"mode": "tracking", "rms": 2e-5 - 1e-6 * k, "efficiency": 0.9 + 0.01 * k, "counts": {"idle": 3}}
+        w.write("/surface/surface_summary", T0 + k, ser(String(data=json.dumps(summary))))
+        w.write("/diagnostics", T0 + k, ser(DiagnosticArray(status=[DiagnosticStatus(
+            name="/surface/surface", values=[KeyValue(key="rms", value="99")])])))
+    w.close()
+    data = collect(Bag(tmp_path / "bag"))
+    assert [v for _, v in data.surface["rms"]] == [2e-5 - 1e-6 * k for k in range(5)]  # not the 99s
+    assert data.surface["efficiency"][-1][1] == pytest.approx(0.94)
+
+
 def test_report_writes_pngs_and_an_html_page_that_shows_them(tmp_path):
     suite_bag(tmp_path / "bag")
     result = write_report(tmp_path / "bag", tmp_path / "report")

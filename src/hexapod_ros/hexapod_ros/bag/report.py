@@ -2,8 +2,8 @@
 
 - commanded (leg_cmd) vs measured (joint_states) actuator lengths per hexapod namespace [mm]
 - pose error: measured pose against the last commanded pose, position [um] and angle [mrad]
-- surface RMS and efficiency over time (numeric fields or diagnostic values named *rms* /
-  *efficiency* on /surface/... topics or /diagnostics)
+- surface RMS and efficiency over time (from /surface/.../surface_summary JSON, else diagnostic
+  values named *rms* / *efficiency* on /diagnostics)
 - faults on a time line (status topics in state fault/rejected, diagnostics at WARN or worse)
 
 Payloads are decoded with the schema text stored in the bag (hexapod_ros.bag.cdr), so no ROS
@@ -12,6 +12,7 @@ installation is needed. matplotlib runs with the Agg backend (files only, no dis
 from __future__ import annotations
 
 import html
+import json
 import math
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -93,8 +94,11 @@ def collect(bag: Bag, frame_origins: dict[str, tuple[float, float, float]] | Non
     for name, info in bag.topics.items():
         leaf = name.rsplit("/", 1)[-1]
         if (leaf in ("leg_cmd", "joint_states", "pose_cmd", "pose", "status", "driver_status")
-                or name == "/diagnostics" or (name.startswith("/surface") and "surface_state" in leaf)):
+                or name == "/diagnostics" or (name.startswith("/surface") and leaf in ("surface_state", "surface_summary"))):
             interesting[name] = info.type
+    # The surface manager publishes its figures twice (JSON summary and diagnostics values):
+    # take them from the summary when the bag has it, so each series has one source.
+    summary_present = any(n.endswith("/surface_summary") for n in interesting)
     for name in interesting:
         try:
             _, text = bag.schema_text(name)
@@ -133,7 +137,16 @@ def collect(bag: Bag, frame_origins: dict[str, tuple[float, float, float]] | Non
                     if level >= 1:
                         data.faults.append((t, status.get("name", "?"), DIAGNOSTIC_LEVELS.get(level, str(level)),
                                             status.get("message", "")))
-                    for key, v in _surface_values(status).items():
+                    if not summary_present:
+                        for key, v in _surface_values(status).items():
+                            data.surface[key].append((t, v))
+            elif leaf == "surface_summary" and isinstance(msg.get("data"), str):
+                try:
+                    summary = json.loads(msg["data"])
+                except ValueError:
+                    summary = None
+                if isinstance(summary, dict):
+                    for key, v in _surface_values(summary).items():
                         data.surface[key].append((t, v))
             elif "surface_state" in leaf:
                 for key, v in _surface_values(msg).items():
@@ -290,8 +303,10 @@ def _write_report(plt, bag: Bag, out: Path, frame_origins: dict) -> ReportResult
         fig, axes = plt.subplots(len(keys), 1, figsize=(11, 2.6 * len(keys)), sharex=True, squeeze=False)
         for ax, key in zip(axes.flat, keys):
             series = data.surface[key]
-            ax.plot([s[0] for s in series], [s[1] for s in series])
-            ax.set_ylabel(key)
+            # RMS figures come in metres unless their name says micrometres
+            scale, label = (1e6, f"{key} [um]") if "rms" in key and not key.endswith("_um") else (1.0, key)
+            ax.plot([s[0] for s in series], [s[1] * scale for s in series])
+            ax.set_ylabel(label)
             ax.grid(True, alpha=0.3)
         axes.flat[-1].set_xlabel("time since bag start [s]")
         fig.suptitle("Surface RMS and efficiency")
