@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import BinaryIO, Iterator
 
 from hexapod_ros.bag.mcap_format import (
-    CHUNK_HEADER, MAGIC, MESSAGE_HEADER, OP_CHANNEL, OP_CHUNK, OP_CHUNK_INDEX, OP_DATA_END,
+    MAGIC, MESSAGE_HEADER, OP_CHANNEL, OP_CHUNK, OP_CHUNK_INDEX, OP_DATA_END,
     OP_FOOTER, OP_HEADER, OP_MESSAGE, OP_METADATA, OP_METADATA_INDEX, OP_SCHEMA, OP_STATISTICS,
     RECORD_PREFIX, Cursor, McapFormatError,
 )

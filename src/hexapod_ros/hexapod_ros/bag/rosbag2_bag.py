@@ -6,6 +6,7 @@ Times are integer nanoseconds since the Unix epoch, durations integer nanosecond
 """
 from __future__ import annotations
 
+import heapq
 import os
 import re
 from dataclasses import dataclass, field
@@ -14,7 +15,7 @@ from typing import Iterator
 
 from hexapod_ros.bag import msg_definitions
 from hexapod_ros.bag.mcap_format import McapFormatError
-from hexapod_ros.bag.mcap_reader import Channel, McapFile, Message, Schema
+from hexapod_ros.bag.mcap_reader import McapFile
 from hexapod_ros.bag.mcap_writer import McapWriter
 from hexapod_ros.bag.rosbag2_metadata import (
     METADATA_FILENAME, NO_START_TIME, BagMetadata, FileInfo, MetadataError, QosProfile, TopicInfo,
@@ -342,8 +343,6 @@ class Bag:
                 mcap = McapFile(path)
                 readers.append(mcap)
             iterators = [self._file_messages(m, topics, start_time) for m in readers]
-            import heapq
-
             # Split files normally follow each other in time; merging keeps order even if not.
             yield from heapq.merge(*iterators, key=lambda bm: bm.log_time)
         except McapFormatError as exc:
