@@ -548,3 +548,22 @@ def test_recovering_twice_keeps_both_damaged_originals(tmp_path):
     recover_bag(tmp_path / "bag")
     assert (tmp_path / "bag" / "bag_0.mcap.damaged").read_bytes() == first_cut
     assert (tmp_path / "bag" / "bag_0.mcap.damaged.1").read_bytes() == second_cut
+
+
+def test_recover_split_bag_touches_only_the_incomplete_file(tmp_path):
+    written = write_suite_bag(tmp_path / "bag", count=300, max_file_size=20_000, chunk_size=2048)
+    files = sorted((tmp_path / "bag").glob("*.mcap"), key=lambda p: int(p.stem.rsplit("_", 1)[1]))
+    assert len(files) >= 3
+    before = {f.name: f.read_bytes() for f in files[:-1]}
+    last = files[-1]
+    chunks = _chunk_layout(last)
+    data = last.read_bytes()
+    cut = chunks[-1].chunk_start_offset + 10  # inside the last chunk of the last file
+    last.write_bytes(data[:cut])
+    lost = _count_in_chunk_bytes(data, chunks[-1])
+    report = recover_bag(tmp_path / "bag")
+    assert [f.complete for f in report.files] == [True] * (len(files) - 1) + [False]
+    assert {f.name: f.read_bytes() for f in files[:-1]} == before
+    meta = check_like_rosbag2_decoder((tmp_path / "bag" / METADATA_FILENAME).read_text())
+    assert meta["relative_file_paths"] == [f.name for f in files]
+    assert meta["message_count"] == sum(len(v) for v in written.values()) - lost
