@@ -114,6 +114,7 @@ class AxisTrack:
     retries: int = 0
     acked: bool = True
     latched: str = ""  # ERROR reason latched until ~/recover
+    reset_seen: bool = False  # a status said FaultReset: the coming boot-count change is that same restart
     fresh: bool = False  # a status arrived since the last joint_states
 
 
@@ -260,6 +261,9 @@ class DriverCore:
             return []
         if beat.boot_count != track.boot_count:
             old, track.boot_count = track.boot_count, beat.boot_count
+            if track.reset_seen:  # already latched (or recovered) from the status's FaultReset
+                track.reset_seen = False
+                return []
             return self._latch(f"{ACTUATOR_NAMES[index]}: controller restarted (boot count {old} -> {beat.boot_count})",
                                now, index)
         return []
@@ -282,6 +286,8 @@ class DriverCore:
                               (Fault.RESET, "controller reset: position lost, home required"),
                               (Fault.COMMAND, "command refused by the controller")):
                 if faults & bit:
+                    if bit == Fault.RESET:
+                        track.reset_seen = True
                     side = " (low)" if status.limit_low else " (high)" if status.limit_high else ""
                     frames += self._latch(f"{name}: {text}{side if bit == Fault.LIMIT else ''}", now, index)
             if (self.state in (MotionState.READY, MotionState.HOMING) and status.state == AxisState.IDLE

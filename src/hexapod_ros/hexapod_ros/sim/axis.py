@@ -116,6 +116,8 @@ class AxisSim:
             if self.state in (AxisState.FAULT, AxisState.ESTOP):
                 self.state = AxisState.IDLE if self.enabled else AxisState.DISABLED
         if self.state in (AxisState.FAULT, AxisState.ESTOP):
+            if not cmd.enable:
+                self.enabled = False  # disabling is always allowed; the latch stays
             return  # a faulted axis ignores motion until ClearFault
         self.enabled = cmd.enable
         if not cmd.enable:
