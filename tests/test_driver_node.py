@@ -84,6 +84,8 @@ class Rig:
             assert self.node.trigger_configure() == TransitionCallbackReturn.SUCCESS
             assert self.node.trigger_activate() == TransitionCallbackReturn.SUCCESS
             self.wait_connected()
+            # activation enabled every axis; let those commands land before the test begins
+            assert wait_for(lambda: all(a["enabled"] for a in self.sim_state()["axes"].values()), TIMEOUT)
 
     def start_sim(self, *extra):
         proc = self.processes.hexapod_ros("sim-driver", "--link", str(self.link), "--control", str(self.control),

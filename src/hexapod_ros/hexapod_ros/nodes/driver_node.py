@@ -392,7 +392,7 @@ class DriverNode(LifecycleNode):
             outcome = action(self.core, time.monotonic())
         self._send(outcome.frames)
         self._log_events(throttle=False)
-        if not outcome.ok:
+        if not outcome.ok and what != "leg_cmd":  # the core itself logs every leg_cmd refusal
             self.get_logger().warning(f"{what} refused: {outcome.message}")
         return outcome
 
