@@ -168,9 +168,15 @@ def live_benchmark(rates: list[int], big_rates: list[int], step_seconds: float) 
         step["dropped"] = step["published"] - step["recorded"]
     shutil.rmtree(workdir, ignore_errors=True)
     for kind in ("joint_state", "array_8k"):
-        clean = [s for s in steps if s["kind"] == kind and s["dropped"] == 0]
+        # sustained = the last step before the first one that lost anything (a clean step
+        # above a lossy one is luck, not a rate to rely on)
+        clean = []
+        for step in (s for s in steps if s["kind"] == kind):
+            if step["dropped"]:
+                break
+            clean.append(step)
         if clean:
-            best = max(clean, key=lambda s: s["achieved_publish_rate"])
+            best = clean[-1]
             rate = best["achieved_publish_rate"]
             result[f"sustained_no_drop_{kind}"] = {
                 "msgs_per_s": rate, "MB_per_s": round(rate * best["payload_bytes"] / 1e6, 2),
@@ -185,8 +191,8 @@ def main() -> None:
     parser.add_argument("--no-live", action="store_true", help="only the writer comparison")
     args = parser.parse_args()
     count, repeats = (20_000, 1) if args.quick else (100_000, 3)
-    rates = [500, 2000] if args.quick else [1000, 2000, 4000, 6000, 8000]
-    big_rates = [200] if args.quick else [500, 1000, 2000, 4000]
+    rates = [500, 2000] if args.quick else [1000, 2000, 4000, 6000, 8000, 12000]
+    big_rates = [200] if args.quick else [500, 1000, 2000, 4000, 6000]
     out = {
         "benchmark": "recorder",
         "python": platform.python_version(),

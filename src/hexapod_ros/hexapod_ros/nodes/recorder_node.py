@@ -42,6 +42,8 @@ _INFINITE_NS = 0x7FFFFFFFFFFFFFFF
 #: Depth the recorder asks for (keep last) so that a burst is buffered, not dropped, while the
 #: writer compresses a chunk.
 RECORDER_DEPTH = 1000
+#: Messages taken per callback beyond the one the executor delivered (see RecorderNode._drain).
+DRAIN_LIMIT = 256
 
 
 # -- QoS between rclpy and the bag's representation -------------------------------------------
@@ -221,12 +223,32 @@ class RecorderNode(Node):
 
         def on_message(data: bytes, info: dict, topic: str = topic) -> None:
             self._record(topic, data, info)
+            self._drain(topic)
 
         self._recording_subs[topic] = self.create_subscription(
             msg_type, topic, on_message, adapt_request_to_offers(offers), raw=True)
         self.get_logger().info(f"recording {topic} [{type_name}]")
 
     # -- writing --------------------------------------------------------------------------
+    def _drain(self, topic: str) -> None:
+        """Take the messages already waiting on `topic` in this callback. The Python executor
+        rebuilds its wait set for every single message; under a burst that, not the writer, is
+        what limits the rate, so up to DRAIN_LIMIT queued messages are taken here directly
+        (the same take the executor does), then the executor gets its turn for other topics."""
+        sub = self._recording_subs.get(topic)
+        if sub is None:
+            return
+        try:
+            with sub.handle:
+                for _ in range(DRAIN_LIMIT):
+                    taken = sub.handle.take_message(sub.msg_type, True)
+                    if taken is None:
+                        return
+                    self._record(topic, taken[0], taken[1])
+        except Exception as exc:  # noqa: BLE001 - InvalidHandle once closed; the executor takes over
+            if not self._closed:
+                self.get_logger().debug(f"drain of {topic} stopped: {exc}")
+
     def _record(self, topic: str, data: bytes, info: dict) -> None:
         log_time = info.get("received_timestamp") or time.time_ns()
         publish_time = info.get("source_timestamp") or log_time
