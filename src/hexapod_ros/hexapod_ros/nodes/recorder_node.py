@@ -24,6 +24,7 @@ from typing import Iterable
 
 import rclpy
 from rclpy.duration import Duration
+from rclpy.exceptions import InvalidHandle
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import (
@@ -245,9 +246,8 @@ class RecorderNode(Node):
                     if taken is None:
                         return
                     self._record(topic, taken[0], taken[1])
-        except Exception as exc:  # noqa: BLE001 - InvalidHandle once closed; the executor takes over
-            if not self._closed:
-                self.get_logger().debug(f"drain of {topic} stopped: {exc}")
+        except InvalidHandle:
+            return  # the subscription was destroyed by close(): nothing more to take
 
     def _record(self, topic: str, data: bytes, info: dict) -> None:
         log_time = info.get("received_timestamp") or time.time_ns()
