@@ -144,7 +144,10 @@ def test_bag_read_by_mcap_ros2_gives_the_published_values(tmp_path):
         for schema, channel, message, decoded in reader.iter_decoded_messages(log_time_order=True):
             got[channel.topic].append((message.log_time, message.publish_time, decoded))
         metadata = {m.name: m.metadata for m in reader.iter_metadata()}
-    assert yaml.safe_load(metadata["rosbag2"]["serialized_metadata"])["version"] == 9
+    # the metadata record carries the same mapping metadata.yaml has, under the same rules
+    serialized = yaml.safe_load(metadata["rosbag2"]["serialized_metadata"])
+    check_like_rosbag2_decoder(yaml.safe_dump({"rosbag2_bagfile_information": serialized}))
+    assert serialized["message_count"] == sum(len(v) for v in written.values())
     for (t, sent), (log_time, publish_time, decoded) in zip(written["/hexapod/pose_cmd"], got["/hexapod/pose_cmd"]):
         assert (log_time, publish_time) == (t, t - 1000)
         assert pose_values(decoded) == pose_values(sent)
