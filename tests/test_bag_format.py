@@ -570,3 +570,23 @@ def test_recover_split_bag_touches_only_the_incomplete_file(tmp_path):
     meta = check_like_rosbag2_decoder((tmp_path / "bag" / METADATA_FILENAME).read_text())
     assert meta["relative_file_paths"] == [f.name for f in files]
     assert meta["message_count"] == sum(len(v) for v in written.values()) - lost
+
+
+@pytest.mark.parametrize("fixture", ["talker.mcap", "only_topics.mcap", "topics_and_services.mcap",
+                                     "bag_with_topics_and_service_events.mcap"])
+def test_rosbag2_fixtures_read_by_our_reader_as_by_mcap(fixture):
+    with open(FIXTURES / fixture, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        expected = [(c.topic, m.log_time, m.publish_time, m.data) for _, c, m in reader.iter_messages(log_time_order=True)]
+        counts = {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}
+        types = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+    bag = Bag(FIXTURES / fixture)
+    assert bag.problems == []
+    assert {t: info.type for t, info in bag.topics.items()} == types
+    assert {t: info.message_count for t, info in bag.topics.items() if info.message_count} == counts
+    got = [(m.topic, m.log_time, m.publish_time, m.data) for m in bag.messages()]
+    assert sorted(got, key=lambda g: (g[1], g[0])) == sorted(expected, key=lambda g: (g[1], g[0]))
+    assert [g[1] for g in got] == sorted(g[1] for g in got)  # log-time order
+    for info in bag.topics.values():
+        assert info.offered_qos_profiles  # v8 integer enums in these files, parsed
