@@ -512,3 +512,55 @@ def test_driver_node_main_as_its_own_process(processes, tmp_path, rclpy_context)
     # a clean shutdown deactivates: every axis stopped and disabled
     axes = json.loads(send_control(control, "state hexapod=1")[3:])["axes"]
     assert all(not a["enabled"] for a in axes.values())
+
+
+def test_two_hexapods_share_one_simulated_bus_over_tcp(processes, tmp_path, rclpy_context):
+    """The surface layout: several driver nodes in one executor, one bus (one TCP endpoint)."""
+    control = tmp_path / "ctl.sock"
+    sim = processes.hexapod_ros("sim-driver", "--no-pty", "--tcp-port", "0", "--hexapod-ids", "1-2",
+                                "--control", str(control), "--status-rate", "50")
+    url = read_line(sim)
+    assert url.startswith("socket://127.0.0.1:")
+    nodes = [DriverNode(namespace=f"/m{h}", overrides={"transport.channel": url, "hexapod_id": h, **FAST},
+                        context=rclpy_context) for h in (1, 2)]
+    probe = rclpy.create_node("probe_two", context=rclpy_context)
+    pubs = {h: probe.create_publisher(JointState, f"/m{h}/leg_cmd", COMMAND_QOS) for h in (1, 2)}
+    stop_m1 = probe.create_client(Trigger, "/m1/driver/stop")
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    for n in (*nodes, probe):
+        executor.add_node(n)
+    thread = threading.Thread(target=executor.spin, daemon=True)
+    thread.start()
+
+    def state(h):
+        return json.loads(send_control(control, f"state hexapod={h}")[3:])["axes"]
+
+    try:
+        for n in nodes:
+            assert n.trigger_configure() == TransitionCallbackReturn.SUCCESS
+            assert n.trigger_activate() == TransitionCallbackReturn.SUCCESS
+        assert wait_for(lambda: all(p.get_subscription_count() >= 1 for p in pubs.values()), TIMEOUT)
+        assert wait_for(lambda: all(a["enabled"] for h in (1, 2) for a in state(h).values()), TIMEOUT)
+        for h, offset in ((1, 0.001), (2, -0.0004)):
+            msg = JointState(name=list(ACTUATOR_NAMES), position=[H0 + offset] * 3 + [L0] * 3)
+            msg.header.stamp = probe.get_clock().now().to_msg()
+            pubs[h].publish(msg)
+        expected = {1: round(0.001 / STEP), 2: round(-0.0004 / STEP)}
+        assert wait_for(lambda: all(state(h)[n]["steps"] == expected[h] for h in (1, 2) for n in ("v1", "v2", "v3")),
+                        TIMEOUT)
+        # each driver saw the other's frames on the shared bus and ignored them
+        assert all(n.snapshot()["stats"]["foreign_frames"] > 0 for n in nodes)
+        assert stop_m1.wait_for_service(timeout_sec=TIMEOUT)
+        future = stop_m1.call_async(Trigger.Request())
+        assert wait_for(future.done, TIMEOUT) and future.result().success
+        assert wait_for(lambda: all(a["state"] == "ESTOP" for a in state(1).values()), TIMEOUT)
+        assert all(a["state"] == "IDLE" for a in state(2).values())
+        assert nodes[1].snapshot()["state"] == "ready" and nodes[0].snapshot()["state"] == "stopped"
+    finally:
+        for n in nodes:
+            if n.core is not None:
+                n.on_shutdown(None)
+        executor.shutdown(timeout_sec=5)
+        thread.join(timeout=5)
+        for n in (*nodes, probe):
+            n.destroy_node()
