@@ -1,6 +1,7 @@
 """Surface update compute time for the default surface and larger ones, printed as JSON.
 
     .venv/bin/python benchmarks/bench_surface.py [--diameters 30 60 90 110] [--repeats 20]
+    .venv/bin/python benchmarks/bench_surface.py --e2e "30:1:5" "30:2:5" "60:3:2" [--elevations 30 60 90]
 
 Per diameter (the default layout rules, pitch 1.22 m): layout generation, model build (sparse
 coupling B), first fit (factorisation of the normal equations), a surface update (a new
@@ -8,6 +9,12 @@ elevation: re-fit with the cached factor, limits check of every hexapod included
 around three faulted masters (a new factorisation), the surface-state evaluation from reported
 poses (what the manager does every publish period), and the manager core's whole update.
 Times are medians [s]; "growth" is the fitted exponent t ~ masters^k of the update time.
+
+--e2e DIAMETER:GROUPS:RATE runs the simulated surface end to end (`hexapod-ros surface run`:
+GROUPS group processes with every master's pose-command and driver cores on simulated CAN
+buses, the manager in this process, all over loopback DDS) and reports per elevation the cycle
+time (elevation published -> every master reached), the startup time, the largest group step
+time against the control period (keeping up means step < period) and the bus loads.
 """
 from __future__ import annotations
 
@@ -73,11 +80,45 @@ def bench(diameter: float, repeats: int) -> dict:
     }
 
 
+def e2e(cases, elevations, settle_timeout) -> dict:
+    from hexapod_ros.nodes.surface_sim import run_sweep
+
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    os.environ.setdefault("ROS_DOMAIN_ID", str(10 + os.getpid() % 90))
+    out = []
+    for case in cases or ["30:1:5", "30:2:5"]:
+        d, groups, rate = case.split(":")
+        r = run_sweep(elevations, groups=int(groups), diameter=float(d), control_rate=float(rate),
+                      settle_timeout=settle_timeout, log=lambda *a: None)
+        period = 1.0 / float(rate)
+        out.append({
+            "diameter_m": float(d), "masters": r["masters"], "group_processes": int(groups), "control_rate_hz": float(rate),
+            "startup_s": r["startup_s"], "cycle_s": [row["cycle_s"] for row in r["rows"]],
+            "all_reached": all(row["all_reached"] for row in r["rows"]),
+            "rms_before_um": [row["rms_before"] * 1e6 for row in r["rows"]],
+            "rms_after_um": [row["rms_after"] * 1e6 for row in r["rows"]],
+            "group_step_time_max_s": r["group_step_time_max_s"], "group_step_time_median_s": r["group_step_time_median_s"],
+            "control_period_s": period, "group_steps": r["group_steps"], "group_overruns": r["group_overruns"],
+            "keeps_up": r["group_overruns"] == 0,
+            "manager_update_max_s": max(r["manager_update_s"], default=None),
+            "max_bus_utilisation": r["max_bus_utilisation"],
+            "buses": sum(len(rows) for rows in r["bus_loads"].values()),
+        })
+    return {"benchmark": "surface_end_to_end", "python": platform.python_version(), "cpus": os.cpu_count(),
+            "elevations_deg": elevations, "cases": out}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--diameters", type=float, nargs="+", default=[30.0, 60.0, 90.0, 110.0])
     parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--e2e", nargs="*", default=None, metavar="D:GROUPS:RATE")
+    parser.add_argument("--elevations", type=float, nargs="+", default=[30.0, 60.0, 90.0])
+    parser.add_argument("--settle-timeout", type=float, default=60.0)
     args = parser.parse_args()
+    if args.e2e is not None:
+        print(json.dumps(e2e(args.e2e, args.elevations, args.settle_timeout), indent=1))
+        return
     rows = [bench(d, args.repeats) for d in args.diameters]
     growth = None
     if len(rows) >= 2:

@@ -77,6 +77,9 @@ class SurfaceGroupNode(Node):
         self.create_timer(self.load_period, self._on_load)
         self.last_loads: list[dict] = []
         self.max_step_time = 0.0
+        self._step_times: list[float] = []
+        self._period = 1.0 / rate
+        self._steps = self._overruns = 0  # since start: steps, and steps longer than the period
         self.get_logger().info(f"serving masters {first}..{first + count - 1} on {len(self.group.buses)} simulated "
                                f"CAN bus(es), {self.group.per_bus} per bus at most")
 
@@ -114,7 +117,11 @@ class SurfaceGroupNode(Node):
             self._pose_pubs[k].publish(pose_to_stamped(pose[:3], rpy_to_quaternion(pose[3:]), frame, stamp))
         for k, (state, reason) in out.statuses.items():
             self._publish_status(k, state, reason)
-        self.max_step_time = max(self.max_step_time, time.monotonic() - t0)
+        dt = time.monotonic() - t0
+        self.max_step_time = max(self.max_step_time, dt)
+        self._step_times.append(dt)
+        self._steps += 1
+        self._overruns += dt > self._period
 
     def _publish_status(self, k: int, state: str, reason: str) -> None:
         c = self.group.masters[k].commander
@@ -128,9 +135,13 @@ class SurfaceGroupNode(Node):
     def _on_load(self) -> None:
         loads = self.group.bus_loads(time.monotonic())
         self.last_loads = loads
+        times = sorted(self._step_times) or [0.0]
         for row in loads:
-            row["step_time_max_s"] = self.max_step_time
+            # whether the group keeps up: its step (all its masters' cores and buses) against the period
+            row.update(step_time_max_s=self.max_step_time, step_time_median_s=times[len(times) // 2],
+                       steps_total=self._steps, overruns_total=self._overruns, control_period_s=self._period)
         self.max_step_time = 0.0
+        self._step_times = []
         self._load_pub.publish(String(data=json.dumps(loads)))
         diag = DiagnosticArray()
         diag.header.stamp = self.get_clock().now().to_msg()

@@ -114,17 +114,21 @@ class SurfaceManagerNode(Node):
         self.create_service(Trigger, "~/resume", self._on_resume)
         self.create_timer(cfg.manager.publish_period, self._on_timer)
         self.last_state = None
+        self.update_times: list[float] = []
         self.get_logger().info(
             f"ready: {model.n_masters} masters, {model.n_slaves} slaves, {model.n_panels} panels under {ns}")
 
     # ------------------------------------------------------------------ inputs
     def _apply(self, what: str, action) -> None:
+        t0 = time.monotonic()
         try:
             action()
         except (ValueError, ConfigError) as exc:
             self.get_logger().warning(f"{what} ignored: {exc}")
             return
-        self._send(self.core.update(time.monotonic()))
+        self._send(self.core.update(t0))
+        # input in -> every master's command out (fit, limits, publishing), for the benchmarks
+        self.update_times.append(time.monotonic() - t0)
 
     def _on_elevation(self, msg: Float64) -> None:
         self._apply("elevation", lambda: self.core.set_elevation(float(msg.data)))

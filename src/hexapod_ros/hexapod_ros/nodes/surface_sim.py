@@ -92,9 +92,22 @@ def run_sweep(elevations, groups: int = 2, diameter: float = 0.0, control_rate: 
             Parameter("surface_config", value=str(surface_yaml))])
         probe = rclpy.create_node("surface_sim_probe", namespace="/surface", context=context)
         loads: dict[str, list] = {}
+        peaks = {"step": 0.0, "utilisation": 0.0}
+
+        def on_load(msg, name):
+            rows = json.loads(msg.data)
+            loads[name] = rows
+            if not peaks.get("measuring"):
+                return  # start-up (discovery, first estimates) is not the steady run
+            for row in rows:  # the largest over the sweep, not only the last window
+                peaks["step"] = max(peaks["step"], row.get("step_time_max_s", 0.0))
+                peaks["utilisation"] = max(peaks["utilisation"], row["utilisation"])
+            peaks.setdefault("first", {}).setdefault(name, rows[0])
+            peaks.setdefault("last", {})[name] = rows[0]
+
         for g in range(len(ranges)):
             probe.create_subscription(String, f"/surface/sector{g}/bus_load",
-                                      lambda m, g=g: loads.__setitem__(f"sector{g}", json.loads(m.data)), STATUS_QOS)
+                                      lambda m, g=g: on_load(m, f"sector{g}"), STATUS_QOS)
         elevation_pub = probe.create_publisher(Float64, "elevation", COMMAND_QOS)
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(manager)
@@ -125,6 +138,7 @@ def run_sweep(elevations, groups: int = 2, diameter: float = 0.0, control_rate: 
             spin_until(lambda: probe.count_subscribers("/surface/elevation") >= 2
                        and probe.count_subscribers(last) >= 2, startup_timeout)
         result["startup_s"] = time.monotonic() - t_start
+        peaks["measuring"] = True
         log(f"{model.n_masters} masters up in {len(ranges)} group process(es) after {result['startup_s']:.1f} s")
         for el in elevations:
             d = model.deformation(float(el))
@@ -160,9 +174,14 @@ def run_sweep(elevations, groups: int = 2, diameter: float = 0.0, control_rate: 
         if record:
             spin_until(lambda: False, 1.5)  # the last states and diagnostics into the bag
         result["bus_loads"] = loads
-        result["max_bus_utilisation"] = max((r["utilisation"] for rows in loads.values() for r in rows), default=None)
-        result["group_step_time_max_s"] = max((r.get("step_time_max_s", 0.0) for rows in loads.values() for r in rows),
-                                              default=None)
+        result["max_bus_utilisation"] = peaks["utilisation"]
+        result["group_step_time_max_s"] = peaks["step"]
+        # steps and overruns (step longer than the control period) during the sweep, all groups
+        first, last = peaks.get("first", {}), peaks.get("last", {})
+        result["group_steps"] = sum(last[n]["steps_total"] - first[n]["steps_total"] for n in last)
+        result["group_overruns"] = sum(last[n]["overruns_total"] - first[n]["overruns_total"] for n in last)
+        result["group_step_time_median_s"] = max((r["step_time_median_s"] for r in last.values()), default=None)
+        result["manager_update_s"] = manager.update_times
         executor.remove_node(manager)
         executor.remove_node(probe)
         manager.destroy_node()

@@ -214,19 +214,17 @@ class MasterGroup:
         """Pose estimates of every master with a new full set of statuses, with one vectorised
         forward-kinematics call (one per master costs ~1 ms each: the group's largest cost).
 
-        Equivalent to PoseCommander.measured(): it sets `last_measurement` and `estimate`; a
-        master settling at the end of a move (its only other effect, the reached check) goes
-        through measured() itself. Lengths unchanged since the last estimate reuse it."""
+        Equivalent to PoseCommander.measured(): it sets `last_measurement` and `estimate`, then
+        runs the commander's own reached check for a master settling at the end of a move (where
+        the check is not available, that master goes through measured() itself). Lengths
+        unchanged since the last estimate reuse it."""
         batch = []
         for m, lengths in ready:
             c = m.commander
-            if c.state == PoseStatus.MOVING and c.move is None:
-                if c.measured(lengths, now) is not None:
-                    m.new_estimate = True
-                m.last_lengths = np.array(lengths)
-            elif m.last_lengths is not None and np.array_equal(lengths, m.last_lengths) and c.estimate is not None:
+            if m.last_lengths is not None and np.array_equal(lengths, m.last_lengths) and c.estimate is not None:
                 c.last_measurement = now
                 m.new_estimate = True
+                self._settle(c, lengths, now)
             else:
                 batch.append((m, lengths))
         if not batch:
@@ -242,8 +240,20 @@ class MasterGroup:
                 c.estimate = sol.poses[i]
                 m.last_lengths = np.array(q)
                 m.new_estimate = True
+                self._settle(c, q, now)
             else:
                 c.reason = f"pose estimate failed: {sol.reasons[i]}"
+
+    @staticmethod
+    def _settle(commander: PoseCommander, lengths, now: float) -> None:
+        """The commander's reached check after a move's last sample (PoseCommander.measured's
+        other effect); its private check is used when present, else measured() itself."""
+        if commander.state == PoseStatus.MOVING and commander.move is None:
+            check = getattr(commander, "_check_settled", None)
+            if check is not None:
+                check(now)
+            else:
+                commander.measured(lengths, now)
 
     # ------------------------------------------------------------------ read-outs
     def bus_loads(self, now: float, reset: bool = True) -> list[dict]:
