@@ -246,3 +246,20 @@ def test_stop_latches_and_diagnostic_levels():
     assert core.driver_diagnostics()[0] == WARN
     assert not core.enable(True, 0.14).ok
     assert core.recover(0.15).ok and core.state == MotionState.READY
+
+
+def test_stop_or_fault_while_inactive_still_holds_after_activation():
+    core = make_core()
+    core.opened(0.0)
+    feed_heartbeat(core, 0.0)
+    feed_status(core, 0.0)
+    assert core.stop(0.01).ok and core.state == MotionState.INACTIVE
+    core.activate(0.02)
+    assert core.state == MotionState.STOPPED
+    core2 = make_core()
+    core2.opened(0.0)
+    feed_heartbeat(core2, 0.0)
+    feed_status(core2, 0.0)
+    core2.on_frame(codec.encode_heartbeat(1, 2, Heartbeat(7, 1, 0)), 0.01)  # restart while inactive
+    core2.activate(0.02)
+    assert core2.state == MotionState.FAULT and "restarted" in core2.fault_reasons[0]

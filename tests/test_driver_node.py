@@ -14,6 +14,8 @@ import threading
 import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState, GetState
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.lifecycle import TransitionCallbackReturn
 from sensor_msgs.msg import JointState
@@ -487,7 +489,7 @@ def test_driver_node_main_as_its_own_process(processes, tmp_path, rclpy_context)
     link, control = tmp_path / "bus0", tmp_path / "ctl.sock"
     sim = processes.hexapod_ros("sim-driver", "--link", str(link), "--control", str(control), "--status-rate", "50")
     assert read_line(sim) == str(link)
-    driver = processes.start([sys.executable, "-m", "hexapod_ros.nodes.driver_node", "--autostart", "--ros-args",
+    driver = processes.start([sys.executable, "-m", "hexapod_ros.nodes.driver_node", "--ros-args",
                               "-r", "__ns:=/proc", "-p", f"transport.channel:={link}"])
     probe = rclpy.create_node("probe_main", namespace="/proc", context=rclpy_context)
     executor = SingleThreadedExecutor(context=rclpy_context)
@@ -495,8 +497,21 @@ def test_driver_node_main_as_its_own_process(processes, tmp_path, rclpy_context)
     received: list[JointState] = []
     probe.create_subscription(JointState, "joint_states", received.append, STATE_QOS)
     pub = probe.create_publisher(JointState, "leg_cmd", COMMAND_QOS)
+    change = probe.create_client(ChangeState, "/proc/driver/change_state")
+    get_state = probe.create_client(GetState, "/proc/driver/get_state")
     try:
         spin = lambda: executor.spin_once(timeout_sec=0.05)  # noqa: E731
+
+        def call(client, request):
+            assert wait_for(lambda: client.service_is_ready(), 60.0, spin=spin)
+            future = client.call_async(request)
+            assert wait_for(future.done, TIMEOUT, spin=spin)
+            return future.result()
+
+        # the standard lifecycle services drive it (as `ros2 lifecycle set` does)
+        for transition in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
+            assert call(change, ChangeState.Request(transition=Transition(id=transition))).success
+        assert call(get_state, GetState.Request()).current_state.label == "active"
         assert wait_for(lambda: received and pub.get_subscription_count() >= 1, 60.0, spin=spin)
         msg = JointState(name=list(ACTUATOR_NAMES), position=[H0 + 0.0008] * 3 + [L0 - 0.0004] * 3)
         msg.header.stamp = probe.get_clock().now().to_msg()

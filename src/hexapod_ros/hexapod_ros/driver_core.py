@@ -401,9 +401,14 @@ class DriverCore:
         return Outcome(True, "accepted", self._commands(targets, now, enable=True))
 
     def activate(self, now: float) -> Outcome:
-        """Lifecycle activate: enable every axis where it stands."""
-        self.state = MotionState.READY if self.enabled else MotionState.DISABLED
-        self.estop_expected = False
+        """Lifecycle activate: enable every axis where it stands. A fault latched or a ~/stop
+        sent while inactive still holds (FAULT / STOPPED) until ~/recover."""
+        if self.fault_reasons:
+            self.state = MotionState.FAULT
+        elif self.estop_expected:
+            self.state = MotionState.STOPPED
+        else:
+            self.state = MotionState.READY if self.enabled else MotionState.DISABLED
         frames = self._hold_frames(now, enable=self.enabled)
         return Outcome(True, f"active, {self.state.value}", frames)
 

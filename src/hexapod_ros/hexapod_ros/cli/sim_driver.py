@@ -99,10 +99,11 @@ def run_sim_driver(args) -> int:
     server = SlcanServer(bus, pty=args.pty, tcp_port=args.tcp_port, link=args.link, control_path=args.control)
     signal.signal(signal.SIGINT, lambda *_: server.stop())
     signal.signal(signal.SIGTERM, lambda *_: server.stop())
-    for channel in server.channels:
-        print(channel, flush=True)
+    # the file first: whoever reads the printed channel may look for the file next
     if args.channel_file is not None:
         _write_atomically(args.channel_file, "".join(f"{c}\n" for c in server.channels))
+    for channel in server.channels:
+        print(channel, flush=True)
     logging.getLogger("hexapod_ros.sim").info("serving hexapods %s on %s", args.hexapod_ids, server.channels)
     server.run()
     return 0

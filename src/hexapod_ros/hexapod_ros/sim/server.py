@@ -6,7 +6,6 @@ controllers and every other open host. The pseudo-terminal serves one host at a 
 """
 from __future__ import annotations
 
-import errno
 import json
 import logging
 import os
@@ -49,7 +48,8 @@ class _Host:
             self.tx_dropped += 1
 
     def read(self) -> bytes:
-        """Bytes available; b'' at end of stream (TCP client gone); raises OSError(EIO) for a pty without host."""
+        """Bytes available; b'' at end of stream (TCP client gone). The simulator holds the pty's
+        slave open itself, so the master never reports EIO when a host closes it."""
         if self.sock is not None:
             return self.sock.recv(4096)
         return os.read(self.fd, 4096)
@@ -71,7 +71,6 @@ class SlcanServer:
         self.control_path = Path(control_path) if control_path else None
         self._pty_host: _Host | None = None
         self._pty_slave: int | None = None
-        self._pty_idle = False  # no host has the pty open (reads give EIO)
         self._listener: socket.socket | None = None
         self._control: socket.socket | None = None
         self._control_buffers: dict[socket.socket, bytearray] = {}
@@ -136,8 +135,6 @@ class SlcanServer:
                 timeout = min(max(0.0, self.bus.next_deadline() - now), 0.05)
                 for key, _ in self.selector.select(timeout):
                     self._dispatch(*key.data, key.fileobj)
-                if self._pty_idle:
-                    self._probe_pty()
                 self._send(self.bus.poll(time.monotonic()))
         finally:
             self.close()
@@ -175,11 +172,7 @@ class SlcanServer:
             data = host.read()
         except BlockingIOError:
             return
-        except OSError as exc:
-            if exc.errno == errno.EIO and host is self._pty_host:
-                # nobody holds the pty open; poll for the next host instead of spinning on EIO
-                self._pty_gone()
-                return
+        except OSError:
             data = b""
         if not data:
             self._drop_host(host)
@@ -205,29 +198,6 @@ class SlcanServer:
                 for other in self.hosts:
                     if other is not host and other.channel.is_open:
                         other.write(line_bytes)
-
-    def _pty_gone(self) -> None:
-        host = self._pty_host
-        host.channel.is_open = False
-        host.buffer.clear()
-        try:
-            self.selector.unregister(host.fd)
-        except KeyError:
-            pass
-        self._pty_idle = True
-
-    def _probe_pty(self) -> None:
-        host = self._pty_host
-        try:
-            data = os.read(host.fd, 4096)
-        except BlockingIOError:
-            data = None  # a host has opened the pty again
-        except OSError:
-            return
-        self._pty_idle = False
-        self.selector.register(host.fd, selectors.EVENT_READ, ("host", host))
-        if data:
-            host.buffer.extend(data.replace(b"\n", b""))
 
     def _drop_host(self, host: _Host) -> None:
         if host is self._pty_host:
@@ -270,7 +240,7 @@ class SlcanServer:
             text = line.decode("utf-8", errors="replace").strip()
             if text == "hosts":  # the front end's own state: who is connected, whose channel is open
                 reply = "ok " + json.dumps([{"name": h.name, "open": h.channel.is_open, "tx_dropped": h.tx_dropped}
-                                            for h in self.hosts if not (h is self._pty_host and self._pty_idle)])
+                                            for h in self.hosts])
             else:
                 reply = self.bus.control(text, time.monotonic())
             log.info("control: %s -> %s", text, reply[:120])
