@@ -179,7 +179,7 @@ def register_run(sub) -> None:
     run.add_argument("--elevations", type=float, nargs="+", default=[15.0, 30.0, 45.0, 60.0, 75.0, 90.0])
     run.add_argument("--groups", type=int, default=2, help="group processes (sector controllers)")
     run.add_argument("--diameter", type=float, default=0.0, help="layout diameter [m] (0 = configured)")
-    run.add_argument("--control-rate", type=float, default=5.0, help="[Hz] leg commands and controller statuses")
+    run.add_argument("--control-rate", type=float, default=2.0, help="[Hz] leg commands and controller statuses")
     run.add_argument("--record", metavar="BAG_DIR", default=None, help="record /surface/** and /diagnostics to MCAP")
     run.add_argument("--json", action="store_true")
     run.set_defaults(func=run_run)

@@ -47,7 +47,7 @@ def split_masters(n_masters: int, groups: int) -> list[tuple[int, int]]:
     return out
 
 
-def run_sweep(elevations, groups: int = 2, diameter: float = 0.0, control_rate: float = 5.0,
+def run_sweep(elevations, groups: int = 2, diameter: float = 0.0, control_rate: float = 2.0,
               record: str | None = None, settle_timeout: float = 120.0, startup_timeout: float = 120.0,
               log=print) -> dict:
     """Run the sweep (see the module text); returns a JSON-ready dict of rows and measurements."""

@@ -39,7 +39,7 @@ class GroupConfig:
     idle_publish_period: pose and status are sent at least this often when nothing changes [s].
     """
 
-    control_rate: float = 5.0
+    control_rate: float = 2.0  # 2 Hz: the default surface keeps up on 2 cores in 2 processes (docs/surface.md)
     heartbeat_rate: float = 5.0
     max_bus_load: float = 0.5
     bitrate: int = DEFAULT_BITRATE
