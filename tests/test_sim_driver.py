@@ -13,6 +13,7 @@ import sys
 import can
 import pytest
 
+from conftest import wait_for
 from hexapod_ros.protocol import (
     AxisCommand,
     AxisState,
@@ -284,6 +285,11 @@ def test_tcp_clients_share_the_bus(processes, tmp_path):
     assert url.startswith("socket://127.0.0.1:")
     a, b = open_slcan(url), open_slcan(url)
     try:
+        # a host that has not opened its channel yet misses frames, as on a real bus
+        def both_open():
+            hosts = json.loads(send_control(control, "hosts")[3:])
+            return len(hosts) == 2 and all(h["open"] for h in hosts)
+        assert wait_for(both_open, 15.0)
         a.send(codec.encode_command(1, 0, AxisCommand(77, 1000, 5)))
         seen = collect(b, lambda s: any(isinstance(d.payload, AxisCommand) for d in s))
         cmd = [d for d in seen if isinstance(d.payload, AxisCommand)][0]
