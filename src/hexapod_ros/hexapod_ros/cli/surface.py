@@ -180,7 +180,9 @@ def register_run(sub) -> None:
     run.add_argument("--groups", type=int, default=2, help="group processes (sector controllers)")
     run.add_argument("--diameter", type=float, default=0.0, help="layout diameter [m] (0 = configured)")
     run.add_argument("--control-rate", type=float, default=2.0, help="[Hz] leg commands and controller statuses")
-    run.add_argument("--record", metavar="BAG_DIR", default=None, help="record /surface/** and /diagnostics to MCAP")
+    run.add_argument("--record", metavar="BAG_DIR", default=None, help="record to an MCAP bag (hexapod-ros record)")
+    run.add_argument("--record-aggregate", action="store_true",
+                     help="record only the inputs and aggregate outputs (not every master's pose_cmd/pose/status)")
     run.add_argument("--json", action="store_true")
     run.set_defaults(func=run_run)
 
@@ -188,11 +190,12 @@ def register_run(sub) -> None:
 def run_run(args) -> int:
     import os
 
-    from hexapod_ros.nodes.surface_sim import run_sweep
+    from hexapod_ros.nodes.surface_sim import RECORD_AGGREGATE, RECORD_ALL, run_sweep
 
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     result = run_sweep(args.elevations, groups=args.groups, diameter=args.diameter, control_rate=args.control_rate,
-                       record=args.record, log=(lambda *a: None) if args.json else print)
+                       record=args.record, log=(lambda *a: None) if args.json else print,
+                       record_regex=RECORD_AGGREGATE if args.record_aggregate else RECORD_ALL)
     if args.json:
         print(json.dumps(result))
     else:

@@ -22,6 +22,12 @@ import yaml
 from hexapod_ros.config_loading import default_config_path
 
 
+#: Everything of the surface (every master's topics too) and /diagnostics.
+RECORD_ALL = r"^/surface/|^/diagnostics$"
+#: The surface's inputs and aggregate outputs only (a few topics instead of 3 per master).
+RECORD_AGGREGATE = r"^/surface/(elevation|zernike_cmd|panel_targets|panel_errors|surface_state|surface_summary|sector\d+/bus_load)$|^/diagnostics$"
+
+
 def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> None:
     """SIGINT, then SIGTERM, then SIGKILL, to this one pid."""
     for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
@@ -49,7 +55,7 @@ def split_masters(n_masters: int, groups: int) -> list[tuple[int, int]]:
 
 def run_sweep(elevations, groups: int = 2, diameter: float = 0.0, control_rate: float = 2.0,
               record: str | None = None, settle_timeout: float = 120.0, startup_timeout: float = 120.0,
-              log=print) -> dict:
+              log=print, record_regex: str = RECORD_ALL) -> dict:
     """Run the sweep (see the module text); returns a JSON-ready dict of rows and measurements."""
     import numpy as np
     import rclpy
@@ -80,7 +86,7 @@ def run_sweep(elevations, groups: int = 2, diameter: float = 0.0, control_rate: 
     try:
         if record:
             children.append(subprocess.Popen([sys.executable, "-m", "hexapod_ros.cli.main", "record", "-o", record,
-                                              "-e", "^/surface/|^/diagnostics$"], env=env, start_new_session=True))
+                                              "-e", record_regex], env=env, start_new_session=True))
         for g, (first, count) in enumerate(ranges):
             children.append(subprocess.Popen(
                 [sys.executable, "-m", "hexapod_ros.nodes.surface_group_node", "--ros-args", "-r", f"__node:=sector{g}",
@@ -134,9 +140,11 @@ def run_sweep(elevations, groups: int = 2, diameter: float = 0.0, control_rate: 
             raise RuntimeError(f"masters {missing[:10]}... never reported within {startup_timeout} s")
         if record:
             # the recorder subscribes to what it discovers: wait until it has the inputs and commands
-            last = f"/surface/m{model.n_masters - 1:03d}/pose_cmd"
-            spin_until(lambda: probe.count_subscribers("/surface/elevation") >= 2
-                       and probe.count_subscribers(last) >= 2, startup_timeout)
+            import re
+            wanted = [t for t in ("/surface/elevation", f"/surface/m{model.n_masters - 1:03d}/pose_cmd")
+                      if re.search(record_regex, t)]
+            if not spin_until(lambda: all(probe.count_subscribers(t) >= 2 for t in wanted), startup_timeout):
+                log(f"warning: the recorder did not subscribe to {wanted} within {startup_timeout:g} s")
         result["startup_s"] = time.monotonic() - t_start
         peaks["measuring"] = True
         log(f"{model.n_masters} masters up in {len(ranges)} group process(es) after {result['startup_s']:.1f} s")
