@@ -224,8 +224,8 @@ def test_lengths_arrive_as_step_counts_and_come_back_as_joint_states(rig):
 
 def test_sign_and_zero_offset_per_axis(rig):
     signs = [-1, 1, 1, 1, 1, -1]
-    offsets = [1e-4, 0.0, -2e-5, 0.0, 0.0, 3e-4]
-    r = rig(overrides={"axes.sign": signs, "axes.zero_offset": offsets})
+    offsets = [1e-4, 0, -2e-5, 0, 0, 3e-4]  # ints among the doubles are taken as doubles
+    r = rig(overrides={"axes.sign": signs, "axes.zero_offset": offsets, "heartbeat_timeout": 1})
     q = [H0 + 0.002, H0 + 0.001, H0, L0 - 0.003, L0, L0 + 0.0011]
     expected = [s * round((qk - q0 - off) / STEP) for s, qk, q0, off in zip(signs, q, HOME, offsets)]
     r.send(q)

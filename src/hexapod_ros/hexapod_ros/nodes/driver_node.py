@@ -47,12 +47,26 @@ from hexapod_ros.driver_config import (
     DriverConfig,
     config_from_flat,
     flatten,
+    leaf_types,
 )
 from hexapod_ros.driver_core import ERROR, OK, STALE, WARN, BusStats, DriverCore, MotionState, Outcome
 from hexapod_ros.geometry import HexapodConfig
 
 _LEVEL_BYTES = {OK: DiagnosticStatus.OK, WARN: DiagnosticStatus.WARN, ERROR: DiagnosticStatus.ERROR,
                 STALE: DiagnosticStatus.STALE}
+
+
+def _as_declared(name: str, value: Any) -> Any:
+    """An override in the type its parameter is declared with (2 -> 2.0 for a double), so that
+    in-process callers need not mind Python's int/float distinction."""
+    hint = leaf_types().get(name)
+    if hint is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if hint == tuple[float, ...] and isinstance(value, (list, tuple)):
+        return [float(v) for v in value]
+    if hint == tuple[int, ...] and isinstance(value, (list, tuple)):
+        return [int(v) for v in value]
+    return value
 
 
 class DriverMetrics:
@@ -69,7 +83,7 @@ class DriverNode(LifecycleNode):
     def __init__(self, namespace: str | None = DEFAULT_HEXAPOD_NAMESPACE, overrides: dict[str, Any] | None = None,
                  *, node_name: str = "driver", config_file: str | None = None, **kwargs) -> None:
         parameter_overrides = list(kwargs.pop("parameter_overrides", []) or [])
-        parameter_overrides += [Parameter(k, value=v) for k, v in (overrides or {}).items()]
+        parameter_overrides += [Parameter(k, value=_as_declared(k, v)) for k, v in (overrides or {}).items()]
         if config_file is not None:
             parameter_overrides.append(Parameter("config_file", value=str(config_file)))
         super().__init__(node_name, namespace=namespace, parameter_overrides=parameter_overrides, **kwargs)
