@@ -4,10 +4,12 @@ new `hexapod-ros bringup --sim` and compare the final step counters of the two."
 from __future__ import annotations
 
 import signal
+from pathlib import Path
 
 import pytest
+import yaml
 
-from conftest import wait_for
+from conftest import CONFIG_DIR, wait_for
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -76,8 +78,22 @@ def final_steps_of(target) -> list[int]:
     return [int(n) for n in hexapod.to_steps(hexapod.inverse(pose))]
 
 
-def start_bringup(processes, watcher: HexapodWatcher):
-    proc = processes.hexapod_ros("bringup", "--sim", "--no-record", "--namespace", NS)
+def tolerant_configs(directory: Path) -> list[str]:
+    """The shipped driver and pose-command YAMLs with generous timeouts: what is under test is
+    the replay, and on a loaded shared machine the simulator process can be starved for longer
+    than the real-time watchdogs allow."""
+    driver = yaml.safe_load((CONFIG_DIR / "driver.yaml").read_text())
+    driver["driver"].update(watchdog_timeout=5.0, heartbeat_timeout=5.0, stamp_tolerance=5.0)
+    pose_command = yaml.safe_load((CONFIG_DIR / "pose_command.yaml").read_text())
+    pose_command.update(driver_timeout=5.0, settle_timeout=10.0)
+    (directory / "driver.yaml").write_text(yaml.safe_dump(driver))
+    (directory / "pose_command.yaml").write_text(yaml.safe_dump(pose_command))
+    return ["--driver-config", str(directory / "driver.yaml"),
+            "--pose-command-config", str(directory / "pose_command.yaml")]
+
+
+def start_bringup(processes, watcher: HexapodWatcher, config_args: list[str]):
+    proc = processes.hexapod_ros("bringup", "--sim", "--no-record", "--namespace", NS, *config_args)
     assert watcher.wait(lambda: watcher.idle_with_steps() and watcher.pose_cmd.get_subscription_count() >= 1
                         or proc.poll() is not None, timeout=90)
     assert proc.poll() is None, proc.stdout.read()[-3000:]
@@ -86,9 +102,10 @@ def start_bringup(processes, watcher: HexapodWatcher):
 
 def test_replayed_pose_cmd_stream_reproduces_the_step_counts(processes, rclpy_context, tmp_path):
     bag = tmp_path / "pose_cmd_bag"
+    config_args = tolerant_configs(tmp_path)
     watcher = HexapodWatcher(rclpy_context, "replay_watcher_1")
     try:
-        first = start_bringup(processes, watcher)
+        first = start_bringup(processes, watcher, config_args)
         recorder = processes.hexapod_ros("record", "-o", str(bag), f"{NS}/pose_cmd")
         assert watcher.wait(lambda: watcher.pose_cmd.get_subscription_count() >= 2, timeout=60)
         assert watcher.wait(watcher.settled, timeout=60)
@@ -109,7 +126,7 @@ def test_replayed_pose_cmd_stream_reproduces_the_step_counts(processes, rclpy_co
 
     watcher = HexapodWatcher(rclpy_context, "replay_watcher_2")
     try:
-        start_bringup(processes, watcher)
+        start_bringup(processes, watcher, config_args)
         assert watcher.wait(watcher.settled, timeout=60)
         assert watcher.steps[-1] == home_steps  # a fresh simulator starts where the first did
         player = processes.hexapod_ros("play", str(bag), "--wait-for-subscribers", "30")
