@@ -11,6 +11,7 @@ driver:
     tty_baudrate: 115200     # serial line of slcan adapters
     sleep_after_open: 0.0    # [s] python-can's default is 2 s; 0 where the device allows it
     serial_timeout: 0.01     # [s] slcan serial read timeout
+    data_bitrate: 0          # [bit/s] CAN FD data phase (slcan: 2000000 | 5000000); 0 = classic CAN
   axes:                      # v1 v2 v3 h1 h2 h3
     sign: [1, 1, 1, 1, 1, 1]                       # counter direction relative to the length
     zero_offset: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]    # [m] length at counter zero minus home length
@@ -27,3 +28,4 @@ driver:
   diagnostics_period: 0.5    # [s]
   reconnect_period: 0.5      # [s] between attempts to reopen a lost bus
   publish_step_states: true
+  fd_targets: false          # one CAN FD frame with all six targets (needs data_bitrate) instead of six

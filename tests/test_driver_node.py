@@ -579,3 +579,19 @@ def test_two_hexapods_share_one_simulated_bus_over_tcp(processes, tmp_path, rclp
         thread.join(timeout=5)
         for n in (*nodes, probe):
             n.destroy_node()
+
+
+def test_fd_targets_send_one_frame_per_command_over_slcan(rig):
+    r = rig(overrides={"fd_targets": True, "transport.data_bitrate": 2_000_000})
+    q = [H0 + 0.0005, H0 - 0.0005, H0 + 0.0001, L0 + 0.002, L0 - 0.002, L0 + 0.0003]
+    expected = [round((qk - q0) / STEP) for qk, q0 in zip(q, HOME)]
+    sent_before, fd_before = r.node.snapshot()["stats"]["frames_sent"], r.sim_state()["fd_frames_received"]
+    assert fd_before >= 1  # the activation went out as one FD frame (more only if resent)
+    r.send(q)
+    assert r.wait_steps(expected)
+    state = r.sim_state()
+    # every command the axes got came in FD frames, and every frame the driver sent was one
+    assert all(a["commands_received"] == state["fd_frames_received"] for a in state["axes"].values())
+    assert r.node.snapshot()["stats"]["frames_sent"] - sent_before == state["fd_frames_received"] - fd_before >= 1
+    assert wait_for(lambda: all(abs(a - (q0 + n * STEP)) < 1e-12
+                                for a, q0, n in zip(r.latest_joint_state(), HOME, expected)), TIMEOUT)

@@ -150,3 +150,46 @@ def test_transport_config_validation_and_virtual_bus_round_trip():
     finally:
         a.shutdown()
         b.shutdown()
+
+
+def test_fd_targets_frame_round_trip_and_layout():
+    from hexapod_ros.protocol import HexapodTargets
+
+    frame = HexapodTargets((1, -2, 3, -4, 5, 2**31 - 1), 0x0102, 9, enable=True, clear_fault=True)
+    message = codec.encode_targets(4, frame)
+    assert message.is_fd and message.bitrate_switch and len(message.data) == 32
+    assert message.arbitration_id == (1 << 8) | (4 << 3) | 7  # command function, axis 7 = whole hexapod
+    data = bytes(message.data)
+    assert data[4:8] == (-2).to_bytes(4, "little", signed=True) and data[24:26] == b"\x02\x01"
+    assert data[26] == 9 and data[27] == 0b1001  # enable (bit 0) | clear_fault (bit 3)
+    assert codec.decode(message).payload == frame
+    assert frame.axis_command(1) == AxisCommand(-2, 0x0102, 9, True, False, False, True)
+    classic = can.Message(arbitration_id=message.arbitration_id, data=data[:8], is_extended_id=False)
+    with pytest.raises(UnknownFrame):
+        codec.decode(classic)  # axis 7 commands exist only as FD frames
+    fd_status = can.Message(arbitration_id=0x208, data=bytes(8), is_fd=True, is_extended_id=False)
+    with pytest.raises(UnknownFrame):
+        codec.decode(fd_status)
+
+
+def test_fd_frame_time_worst_case():
+    from hexapod_ros.protocol.busload import fd_frame_bits, fd_frame_time, update_time
+
+    # nominal: 17 arbitration + 4 stuff + 13 tail; data: ESI 1, DLC 4, 256 data, 69 - 4 dynamic stuff,
+    # stuff count 4, CRC 21, 7 fixed stuff bits
+    assert fd_frame_bits(32) == (34, 1 + 4 + 256 + 65 + 4 + 21 + 7)
+    assert fd_frame_time(32) == pytest.approx(34e-6 + 358 / 2e6)
+    assert fd_frame_bits(8)[1] == 1 + 4 + 64 + (85 // 4 - 4) + 4 + 17 + 6
+    assert update_time(fd=True) == pytest.approx(fd_frame_time(32) + 6 * 135e-6)
+    assert max_update_rate(1, fd=True) == pytest.approx((1.0 - 6 * 95 * 5 / 1e6) / update_time(fd=True))
+    with pytest.raises(ValueError):
+        fd_frame_bits(10)
+
+
+def test_fd_transport_settings_are_validated():
+    with pytest.raises(ConfigError):
+        load_section(TransportConfig, {"interface": "slcan", "channel": "/dev/x", "data_bitrate": 4_000_000})
+    from hexapod_ros.driver_config import DriverConfig, config_from_flat, flatten
+
+    with pytest.raises(ConfigError, match="fd_targets"):
+        config_from_flat({**flatten(DriverConfig()), "fd_targets": True})

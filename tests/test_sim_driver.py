@@ -341,3 +341,23 @@ def test_bad_start_options_exit_with_a_message(processes, tmp_path):
     proc = processes.hexapod_ros("sim-driver", "--fault", "stall axis=q7")
     out, err = proc.communicate(timeout=30)
     assert proc.returncode == 2 and "axis" in err
+
+
+def test_fd_targets_frame_commands_all_six_axes():
+    from hexapod_ros.protocol import HexapodTargets
+
+    channel = AdapterChannel()
+    channel.handle_line("Y2")
+    channel.handle_line("O")
+    message = codec.encode_targets(1, HexapodTargets((10, 20, 30, -40, -50, 60), int(SPEED), 3))
+    line = format_frame(message)
+    assert line.startswith(b"b10FD") and line.endswith(b"\r")  # bit rate switch, FD length code D = 32 bytes
+    reply, parsed = channel.handle_line(line[:-1].decode())
+    assert reply == b"" and parsed.is_fd and parsed.bitrate_switch and bytes(parsed.data) == bytes(message.data)
+    bus = make_bus(ids=(1, 2))
+    bus.receive(parsed, 0.0)
+    run(bus, 0.0, 0.1)
+    assert [a.reported_steps for a in bus.hexapods[1].axes] == [10, 20, 30, -40, -50, 60]
+    assert {a.sequence_echo for a in bus.hexapods[1].axes} == {3}
+    assert bus.hexapods[1].fd_frames_received == 1 and bus.hexapods[2].fd_frames_received == 0
+    assert channel.handle_line("b10FD00") == (b"\a", None)  # 32 bytes announced, 1 given

@@ -56,10 +56,13 @@ class DriverConfig:
     diagnostics_period: float = 0.5  # [s] between /diagnostics publications
     reconnect_period: float = 0.5  # [s] between attempts to reopen a lost bus
     publish_step_states: bool = True  # also publish the raw counters on step_states
+    fd_targets: bool = False  # send the six targets in one CAN FD frame (needs transport.data_bitrate)
 
     def validate(self) -> None:
         require(MIN_HEXAPOD_ID <= self.hexapod_id <= MAX_HEXAPOD_ID,
                 f"hexapod_id must be in {MIN_HEXAPOD_ID}..{MAX_HEXAPOD_ID}, got {self.hexapod_id}")
+        require(not self.fd_targets or self.transport.data_bitrate > 0 or self.transport.interface == "virtual",
+                "fd_targets needs transport.data_bitrate > 0 (a CAN FD bus)")
         for name, (low, high) in PARAMETER_RANGES.items():
             if "." in name:
                 continue
@@ -79,6 +82,7 @@ PARAMETER_RANGES: dict[str, tuple[float, float]] = {
     "transport.tty_baudrate": (9600, 4_000_000),
     "transport.sleep_after_open": (0.0, 10.0),
     "transport.serial_timeout": (0.001, 1.0),
+    "transport.data_bitrate": (0, 8_000_000),
     "speed_limit": (1e-5, 0.13),  # the upper bound keeps steps/s within the uint16 field at 2 um
     "watchdog_timeout": (0.02, 60.0),
     "heartbeat_timeout": (0.05, 60.0),
@@ -100,6 +104,7 @@ PARAMETER_DESCRIPTIONS: dict[str, str] = {
     "transport.tty_baudrate": "serial baud rate of slcan adapters",
     "transport.sleep_after_open": "slcan: wait after opening the serial port [s] (0 where the device allows)",
     "transport.serial_timeout": "slcan: serial read timeout [s]",
+    "transport.data_bitrate": "CAN FD data bit rate [bit/s] (slcan: 2000000 | 5000000); 0 = classic CAN",
     "axes.sign": "per axis +1/-1: counter direction relative to the length (v1 v2 v3 h1 h2 h3)",
     "axes.zero_offset": "per axis [m]: length at counter zero minus the home length",
     "axes.backlash": "per axis [m]: backlash compensated on reversal (0 = off)",
@@ -115,6 +120,7 @@ PARAMETER_DESCRIPTIONS: dict[str, str] = {
     "diagnostics_period": "period of /diagnostics [s]",
     "reconnect_period": "period of attempts to reopen a lost bus [s]",
     "publish_step_states": "also publish raw step counters on step_states",
+    "fd_targets": "send the six targets in one CAN FD frame instead of six classic frames",
 }
 
 

@@ -30,6 +30,7 @@ from hexapod_ros.protocol import (
     Fault,
     Function,
     Heartbeat,
+    HexapodTargets,
     MalformedFrame,
     ProtocolError,
     StepperCodec,
@@ -181,12 +182,20 @@ class DriverCore:
         """One command per axis with a fresh sequence; remembered for acknowledgement and resend."""
         seq = self._next_sequence()
         frames = []
+        shared = None
+        if self.config.fd_targets:  # one CAN FD frame stands for the six commands
+            shared = self.codec.encode_targets(
+                self.hexapod, HexapodTargets(tuple(int(t) for t in targets), self.speed, seq, **flags))
+            frames.append(shared)
         for index, (axis, target) in enumerate(zip(self.axes, targets)):
-            command = AxisCommand(int(target), self.speed, seq, **flags)
-            frame = self.codec.encode_command(self.hexapod, index, command)
+            if shared is None:
+                frame = self.codec.encode_command(self.hexapod, index, AxisCommand(int(target), self.speed, seq,
+                                                                                   **flags))
+                frames.append(frame)
+            else:
+                frame = shared
             axis.target, axis.sequence, axis.sent_time, axis.frame = int(target), seq, now, frame
             axis.retries, axis.acked = 0, False
-            frames.append(frame)
         return frames
 
     def _measured_steps(self) -> list[int] | None:
@@ -345,7 +354,8 @@ class DriverCore:
                     track.sent_time = now
                     self.stats.retries += 1
                     self._note(WARN, f"{name}: command {track.sequence} not acknowledged, resent ({track.retries})")
-                    frames.append(track.frame)
+                    if not any(f is track.frame for f in frames):  # one FD frame serves six axes
+                        frames.append(track.frame)
                 else:
                     frames += self._latch(f"{name}: command not acknowledged after {track.retries} resends", now,
                                           index)

@@ -13,6 +13,7 @@ from hexapod_ros.protocol.codec import (  # noqa: F401
     EStopReason,
     Fault,
     Heartbeat,
+    HexapodTargets,
     MalformedFrame,
     ProtocolError,
     StepperCodec,

@@ -6,6 +6,12 @@ ACK slot and delimiter, end of frame, intermission). In the worst case one stuff
 every four bits after the first, giving floor((34 + 8·n - 1) / 4) stuff bits (Davis, Burns,
 Bril, Lukkien, "Controller Area Network (CAN) schedulability analysis", 2007):
 8 data bytes -> 135 bits, 1 byte -> 65 bits, 4 bytes -> 95 bits.
+
+The optional CAN FD frame (`HexapodTargets`, 32 bytes, bit rate switch) is timed in two phases:
+17 arbitration bits (SOF..BRS) with up to 4 stuff bits and 13 tail bits (CRC delimiter .. IFS) at
+the nominal rate; ESI, DLC, data, the remaining dynamic stuff bits of floor((22 + 8·n - 1)/4),
+stuff count (4), CRC (17 bits up to 16 bytes, 21 above) and its fixed stuff bits
+(ceil((4 + CRC)/4)) at the data rate: 32 bytes at 1/2 Mbit/s -> 34 + 358 bits = 213 us.
 """
 from __future__ import annotations
 
@@ -14,6 +20,9 @@ from dataclasses import dataclass
 from hexapod_ros.protocol.ids import AXIS_COUNT
 
 DEFAULT_BITRATE = 1_000_000  # [bit/s]
+DEFAULT_DATA_BITRATE = 2_000_000  # [bit/s], CAN FD data phase
+FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
+TARGETS_FD_BYTES = 32
 
 COMMAND_BYTES = 8
 STATUS_BYTES = 8
@@ -28,6 +37,33 @@ def frame_bits(data_bytes: int, extended_id: bool = False, worst_case_stuffing: 
     stuffable = (54 if extended_id else 34) + 8 * data_bytes
     stuff = (stuffable - 1) // 4 if worst_case_stuffing else 0
     return stuffable + 13 + stuff
+
+
+def fd_frame_bits(data_bytes: int) -> tuple[int, int]:
+    """(bits at the nominal rate, bits at the data rate) of a worst-case stuffed CAN FD frame
+    with an 11-bit identifier and bit rate switch."""
+    if data_bytes not in FD_LENGTHS:
+        raise ValueError(f"CAN FD carries one of {FD_LENGTHS} bytes, got {data_bytes}")
+    arbitration, arbitration_stuff, tail = 17, 4, 13
+    dynamic_stuff = (17 + 5 + 8 * data_bytes - 1) // 4
+    crc = 17 if data_bytes <= 16 else 21
+    fixed_stuff = -(-(4 + crc) // 4)
+    data_phase = 1 + 4 + 8 * data_bytes + (dynamic_stuff - arbitration_stuff) + 4 + crc + fixed_stuff
+    return arbitration + arbitration_stuff + tail, data_phase
+
+
+def fd_frame_time(data_bytes: int, bitrate: int = DEFAULT_BITRATE, data_bitrate: int = DEFAULT_DATA_BITRATE) -> float:
+    """Bus time [s] of one worst-case CAN FD frame of `data_bytes` with bit rate switch."""
+    nominal, data = fd_frame_bits(data_bytes)
+    return nominal / bitrate + data / data_bitrate
+
+
+def update_time(fd: bool = False, bitrate: int = DEFAULT_BITRATE, data_bitrate: int = DEFAULT_DATA_BITRATE) -> float:
+    """Bus time [s] of one hexapod update: the commands (six classic frames, or one FD frame)
+    and the six statuses answering them."""
+    commands = fd_frame_time(TARGETS_FD_BYTES, bitrate, data_bitrate) if fd else \
+        AXIS_COUNT * frame_bits(COMMAND_BYTES) / bitrate
+    return commands + AXIS_COUNT * frame_bits(STATUS_BYTES) / bitrate
 
 
 @dataclass(frozen=True)
@@ -61,11 +97,14 @@ def bus_load(hexapods: int, update_rate: float, heartbeat_rate: float = 5.0,
 
 
 def max_update_rate(hexapods: int, utilisation: float = 1.0, heartbeat_rate: float = 5.0,
-                    bitrate: int = DEFAULT_BITRATE) -> float:
-    """Highest update rate [Hz] of each of `hexapods` hexapods sharing one bus at `utilisation` (0..1]."""
+                    bitrate: int = DEFAULT_BITRATE, fd: bool = False,
+                    data_bitrate: int = DEFAULT_DATA_BITRATE) -> float:
+    """Highest update rate [Hz] of each of `hexapods` hexapods sharing one bus at `utilisation`
+    (0..1]; `fd` sends the six targets in one CAN FD frame instead of six classic ones."""
     if hexapods < 1:
         raise ValueError("at least one hexapod")
     if not 0 < utilisation <= 1:
         raise ValueError("utilisation must be in (0, 1]")
-    budget = bitrate * utilisation / hexapods - AXIS_COUNT * frame_bits(HEARTBEAT_BYTES) * heartbeat_rate
-    return max(0.0, budget / update_bits())
+    heartbeat = AXIS_COUNT * frame_bits(HEARTBEAT_BYTES) * heartbeat_rate / bitrate  # [s of bus per s]
+    budget = utilisation / hexapods - heartbeat
+    return max(0.0, budget / update_time(fd, bitrate, data_bitrate))

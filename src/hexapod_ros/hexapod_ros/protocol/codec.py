@@ -14,6 +14,7 @@ import can
 import cantools
 
 from hexapod_ros.protocol.ids import (
+    AXIS_COUNT,
     BROADCAST_HEXAPOD,
     WHOLE_HEXAPOD_AXIS,
     FrameId,
@@ -86,6 +87,24 @@ class AxisCommand:
 
 
 @dataclass(frozen=True)
+class HexapodTargets:
+    """The optional CAN FD frame: six absolute targets [steps from home] and one set of flags."""
+
+    targets: tuple[int, ...]
+    speed_limit: int
+    sequence: int
+    enable: bool = True
+    home: bool = False
+    stop: bool = False
+    clear_fault: bool = False
+
+    def axis_command(self, axis: int) -> AxisCommand:
+        """What axis `axis` (0..5) applies: the AxisCommand this frame stands for."""
+        return AxisCommand(self.targets[axis], self.speed_limit, self.sequence, self.enable, self.home,
+                           self.stop, self.clear_fault)
+
+
+@dataclass(frozen=True)
 class AxisStatus:
     """Measured position [steps from home], state, switches, faults and echoed sequence."""
 
@@ -114,7 +133,7 @@ class EmergencyStop:
     reason: EStopReason | int
 
 
-Payload = AxisCommand | AxisStatus | Heartbeat | EmergencyStop
+Payload = AxisCommand | HexapodTargets | AxisStatus | Heartbeat | EmergencyStop
 
 
 @dataclass(frozen=True)
@@ -143,6 +162,7 @@ class StepperCodec:
             Function.AXIS_STATUS: db.get_message_by_name("AxisStatus"),
             Function.HEARTBEAT: db.get_message_by_name("Heartbeat"),
         }
+        self._targets = db.get_message_by_name("HexapodTargets")
 
     def dlc(self, function: Function) -> int:
         """Data length [bytes] of a function's frame."""
@@ -161,6 +181,21 @@ class StepperCodec:
             "TargetSteps": int(command.target_steps), "SpeedLimit": int(command.speed_limit),
             "Sequence": int(command.sequence), "Enable": int(command.enable), "Home": int(command.home),
             "Stop": int(command.stop), "ClearFault": int(command.clear_fault)})
+
+    def encode_targets(self, hexapod: int, targets: HexapodTargets) -> can.Message:
+        """The CAN FD frame with all six targets (bit rate switch on)."""
+        if len(targets.targets) != AXIS_COUNT:
+            raise ProtocolError(f"HexapodTargets needs {AXIS_COUNT} targets, got {len(targets.targets)}")
+        signals = {f"Target{i}": int(t) for i, t in enumerate(targets.targets)}
+        signals.update({"SpeedLimit": int(targets.speed_limit), "Sequence": int(targets.sequence),
+                        "Enable": int(targets.enable), "Home": int(targets.home), "Stop": int(targets.stop),
+                        "ClearFault": int(targets.clear_fault)})
+        try:
+            data = self._targets.encode(signals, strict=True)
+        except (cantools.database.EncodeError, KeyError, TypeError) as exc:
+            raise ProtocolError(f"cannot encode HexapodTargets: {exc}") from exc
+        return can.Message(arbitration_id=make_id(Function.AXIS_COMMAND, hexapod, WHOLE_HEXAPOD_AXIS), data=data,
+                           is_extended_id=False, is_fd=True, bitrate_switch=True)
 
     def encode_status(self, hexapod: int, axis: int, status: AxisStatus) -> can.Message:
         signals = {
@@ -183,12 +218,16 @@ class StepperCodec:
 
     def decode(self, message: can.Message) -> Decoded:
         """python-can Message -> Decoded; UnknownFrame or MalformedFrame if it is not ours or broken."""
-        if message.is_extended_id or message.is_remote_frame or message.is_fd or message.is_error_frame:
-            raise UnknownFrame(f"not a classic 11-bit data frame: id 0x{message.arbitration_id:X}")
+        if message.is_extended_id or message.is_remote_frame or message.is_error_frame:
+            raise UnknownFrame(f"not an 11-bit data frame: id 0x{message.arbitration_id:X}")
         frame_id = parse_id(message.arbitration_id)
         if frame_id is None:
             raise UnknownFrame(f"unknown identifier 0x{message.arbitration_id:03X}")
-        definition = self._messages[frame_id.function]
+        fd_targets = frame_id.function == Function.AXIS_COMMAND and frame_id.axis == WHOLE_HEXAPOD_AXIS
+        if bool(message.is_fd) != fd_targets:
+            kind = "CAN FD" if message.is_fd else "classic"
+            raise UnknownFrame(f"{kind} frame with identifier 0x{message.arbitration_id:03X} is not in the protocol")
+        definition = self._targets if fd_targets else self._messages[frame_id.function]
         data = bytes(message.data)
         if len(data) != definition.length:
             raise MalformedFrame(f"{definition.name} 0x{message.arbitration_id:03X}: {len(data)} data bytes,"
@@ -198,8 +237,12 @@ class StepperCodec:
         except cantools.database.DecodeError as exc:
             raise MalformedFrame(f"{definition.name}: {exc}") from exc
         function = frame_id.function
-        if function == Function.AXIS_COMMAND:
-            payload: Payload = AxisCommand(s["TargetSteps"], s["SpeedLimit"], s["Sequence"], bool(s["Enable"]),
+        if fd_targets:
+            payload: Payload = HexapodTargets(tuple(s[f"Target{i}"] for i in range(AXIS_COUNT)), s["SpeedLimit"],
+                                              s["Sequence"], bool(s["Enable"]), bool(s["Home"]), bool(s["Stop"]),
+                                              bool(s["ClearFault"]))
+        elif function == Function.AXIS_COMMAND:
+            payload = AxisCommand(s["TargetSteps"], s["SpeedLimit"], s["Sequence"], bool(s["Enable"]),
                                            bool(s["Home"]), bool(s["Stop"]), bool(s["ClearFault"]))
         elif function == Function.AXIS_STATUS:
             try:
@@ -221,5 +264,5 @@ class StepperCodec:
 
 
 __all__ = ["AxisCommand", "AxisState", "AxisStatus", "BROADCAST_HEXAPOD", "Decoded", "EStopReason",
-           "EmergencyStop", "Fault", "Heartbeat", "MalformedFrame", "ProtocolError", "StepperCodec",
+           "EmergencyStop", "Fault", "Heartbeat", "HexapodTargets", "MalformedFrame", "ProtocolError", "StepperCodec",
            "UnknownFrame", "load_database"]

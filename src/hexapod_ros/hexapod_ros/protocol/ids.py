@@ -8,7 +8,8 @@
   command above every status, whatever the hexapod.
 * hexapod id: 1..31 address one hexapod; 0 addresses every hexapod on the bus (only meaningful
   for the emergency stop, like CANopen's node 0). 31 hexapods share one bus.
-* axis: 0..5 in ACTUATOR_NAMES order (v1 v2 v3 h1 h2 h3); 7 means the whole hexapod.
+* axis: 0..5 in ACTUATOR_NAMES order (v1 v2 v3 h1 h2 h3); 7 means the whole hexapod (the
+  emergency stop, and the optional CAN FD frame with all six targets: function 1, axis 7).
 """
 from __future__ import annotations
 
@@ -61,6 +62,8 @@ def make_id(function: Function, hexapod: int, axis: int) -> int:
     if function == Function.EMERGENCY_STOP:
         if axis != WHOLE_HEXAPOD_AXIS:
             raise ValueError("the emergency stop addresses the whole hexapod (axis 7)")
+    elif function == Function.AXIS_COMMAND and axis == WHOLE_HEXAPOD_AXIS:
+        pass  # the CAN FD frame carrying all six targets
     elif not 0 <= axis < AXIS_COUNT:
         raise ValueError(f"axis must be 0..{AXIS_COUNT - 1}, got {axis!r}")
     return (int(function) << FUNCTION_SHIFT) | (hexapod << HEXAPOD_SHIFT) | axis
@@ -80,6 +83,8 @@ def parse_id(arbitration_id: int) -> FrameId | None:
     if function == Function.EMERGENCY_STOP:
         if axis != WHOLE_HEXAPOD_AXIS:
             return None
-    elif hexapod == BROADCAST_HEXAPOD or axis >= AXIS_COUNT:
+    elif hexapod == BROADCAST_HEXAPOD:
+        return None
+    elif axis >= AXIS_COUNT and not (function == Function.AXIS_COMMAND and axis == WHOLE_HEXAPOD_AXIS):
         return None
     return FrameId(function, hexapod, axis)

@@ -23,6 +23,7 @@ from hexapod_ros.protocol import (
     EmergencyStop,
     Function,
     Heartbeat,
+    HexapodTargets,
     ProtocolError,
     StepperCodec,
     check_hexapod_id,
@@ -54,6 +55,7 @@ class HexapodSim:
     commands_dropped: int = 0
     statuses_dropped: int = 0
     estops_received: int = 0
+    fd_frames_received: int = 0
 
     def advance(self, dt: float) -> None:
         for axis in self.axes:
@@ -64,7 +66,8 @@ class HexapodSim:
             "hexapod": self.hexapod_id, "heartbeat_lost": self.heartbeat_lost, "silent": self.silent,
             "drop_commands": self.drop_commands, "drop_status": self.drop_status,
             "commands_dropped": self.commands_dropped, "statuses_dropped": self.statuses_dropped,
-            "estops_received": self.estops_received, "boot_counts": list(self.boot_counts),
+            "estops_received": self.estops_received, "fd_frames_received": self.fd_frames_received,
+            "boot_counts": list(self.boot_counts),
             "axes": {name: axis.snapshot() for name, axis in zip(ACTUATOR_NAMES, self.axes)},
         }
 
@@ -159,6 +162,17 @@ class SimBus:
                 hexapod.commands_dropped += 1
                 return
             hexapod.axes[fid.axis].command(decoded.payload)
+        elif fid.function == Function.AXIS_COMMAND and isinstance(decoded.payload, HexapodTargets):
+            hexapod = self.hexapods.get(fid.hexapod)
+            if hexapod is None:
+                return
+            if hexapod.drop_commands > 0:
+                hexapod.drop_commands -= 1
+                hexapod.commands_dropped += 1
+                return
+            hexapod.fd_frames_received += 1
+            for index, axis in enumerate(hexapod.axes):
+                axis.command(decoded.payload.axis_command(index))
         # statuses and heartbeats of other controllers on the bus are not for us
 
     # -- controllers -> host -------------------------------------------------------------------
