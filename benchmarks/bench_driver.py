@@ -1,6 +1,6 @@
 """Driver node latency and throughput over the real slcan path, printed as JSON.
 
-    .venv/bin/python benchmarks/bench_driver.py [--seconds S] [--rate HZ] [--status-rate HZ]
+    .venv/bin/python benchmarks/bench_driver.py [--seconds S] [--rate HZ] [--status-rate HZ] [--fd]
 
 Starts `hexapod-ros sim-driver` as its own process behind a pseudo-terminal, hosts a DriverNode
 in this process (python-can slcan on the pty) and a probe node that publishes leg_cmd over DDS
@@ -61,6 +61,7 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=5.0, help="duration of each phase [s]")
     parser.add_argument("--rate", type=float, default=100.0, help="leg_cmd rate of the latency phase [Hz]")
     parser.add_argument("--status-rate", type=float, default=100.0, help="simulator status rate [Hz]")
+    parser.add_argument("--fd", action="store_true", help="send the six targets as one CAN FD frame")
     parser.add_argument("--throughput-rates", type=float, nargs="+", default=[200, 500, 1000, 1500, 2000, 3000],
                         help="leg_cmd rates tried in the throughput phase [Hz]")
     args = parser.parse_args()
@@ -76,8 +77,11 @@ def main() -> None:
         try:
             assert sim.stdout.readline().strip() == str(link)
             # a long ack timeout: resends would count as throughput that no command asked for
-            node = DriverNode(namespace="/bench", overrides={"transport.channel": str(link), "ack_timeout": 5.0,
-                                                             "speed_limit": 0.1, "stamp_tolerance": 5.0})
+            overrides = {"transport.channel": str(link), "ack_timeout": 5.0, "speed_limit": 0.1,
+                         "stamp_tolerance": 5.0}
+            if args.fd:
+                overrides.update({"fd_targets": True, "transport.data_bitrate": 2_000_000})
+            node = DriverNode(namespace="/bench", overrides=overrides)
             probe = rclpy.create_node("bench_probe", namespace="/bench")
             pub = probe.create_publisher(JointState, "leg_cmd", COMMAND_QOS)
             executor.add_node(node)
@@ -134,6 +138,7 @@ def main() -> None:
                 if not kept_up:
                     break
             sustained = max((x["frames_sent_per_s"] for x in steps if x["kept_up"]), default=0.0)
+            sustained_commands = max((x["leg_cmd_per_s"] for x in steps if x["kept_up"]), default=0.0)
             state = node.snapshot()["state"]
         finally:
             if node is not None and node.core is not None:
@@ -148,12 +153,15 @@ def main() -> None:
     print(json.dumps({
         "benchmark": "driver",
         "transport": "python-can slcan over a pty to the sim-driver process",
+        "command_frames": "one CAN FD frame per leg_cmd" if args.fd else "six classic frames per leg_cmd",
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
         "latency_phase": {"leg_cmd_rate_hz": args.rate, "seconds": args.seconds,
                           "published": published_latency_phase,
                           "leg_cmd_to_last_frame_written": percentiles(command_latency),
                           "status_frame_to_joint_states": percentiles(status_latency)},
-        "throughput_phase": {"steps": steps, "sustained_frames_sent_per_s": sustained},
+        "throughput_phase": {"steps": steps, "sustained_frames_sent_per_s": sustained,
+                             "sustained_leg_cmd_per_s": sustained_commands},
+        "load_average": [round(v, 2) for v in os.getloadavg()],
         "status_rate_hz": args.status_rate,
         "final_state": state,
     }, indent=2))
