@@ -109,6 +109,7 @@ class SurfaceManager:
         self.measured: np.ndarray | None = None
         self.solution: SurfaceSolution | None = None
         self._fitted_unavailable: frozenset[int] = frozenset()
+        self._fitted_held: dict[int, np.ndarray] = {}
 
     # ------------------------------------------------------------------ inputs
     def set_elevation(self, degrees: float) -> None:
@@ -208,8 +209,10 @@ class SurfaceManager:
             return {}
         unavailable = self.unavailable(now) if self.config.refit_on_fault else frozenset()
         known = self._last_known_corrections()
-        self.solution = self.model.fit(self.deformation(), fixed={k: known[k] for k in unavailable})
+        held = {k: known[k] for k in unavailable}
+        self.solution = self.model.fit(self.deformation(), fixed=held)
         self._fitted_unavailable = unavailable
+        self._fitted_held = {k: self.home + v for k, v in held.items()}
         out = {}
         for k in range(self.n_masters):
             if k in unavailable:
@@ -221,9 +224,14 @@ class SurfaceManager:
         return out
 
     def needs_refit(self, now: float) -> bool:
-        """True when the set of unavailable masters changed since the last fit."""
-        return (self.mode == ACTIVE and self.config.refit_on_fault and self.solution is not None
-                and self.unavailable(now) != self._fitted_unavailable)
+        """True when the set of unavailable masters changed since the last fit, or one of them
+        was seen to move since (e.g. still decelerating when its fault was reported)."""
+        if not (self.mode == ACTIVE and self.config.refit_on_fault and self.solution is not None):
+            return False
+        if self.unavailable(now) != self._fitted_unavailable:
+            return True
+        known = self._last_known_corrections()
+        return any(not self._within_tolerance(self.home + known[k], pose) for k, pose in self._fitted_held.items())
 
     def hold(self) -> None:
         """Freeze the commands: inputs are still taken, nothing is sent until resume()."""
