@@ -4,11 +4,9 @@ with python-can's own slcan interface."""
 from __future__ import annotations
 
 import json
-import math
 import os
 import select
 import signal
-import sys
 
 import can
 import pytest
@@ -361,3 +359,16 @@ def test_fd_targets_frame_commands_all_six_axes():
     assert {a.sequence_echo for a in bus.hexapods[1].axes} == {3}
     assert bus.hexapods[1].fd_frames_received == 1 and bus.hexapods[2].fd_frames_received == 0
     assert channel.handle_line("b10FD00") == (b"\a", None)  # 32 bytes announced, 1 given
+
+
+def test_sim_driver_process_helper_starts_and_stops_by_pid(tmp_path):
+    from hexapod_ros.sim.process import SimDriverProcess
+
+    link, control = tmp_path / "bus0", tmp_path / "ctl.sock"
+    with SimDriverProcess(hexapod_ids="3-4", link=link, control=control, tcp_port=0) as sim:
+        assert sim.channels[0] == str(link) and sim.channels[1].startswith("socket://127.0.0.1:")
+        assert sim.control("ping") == "ok pong"
+        assert sorted(json.loads(sim.control("state")[3:])["hexapods"]) == ["3", "4"]
+    assert sim.proc.returncode == 0 and not link.exists() and not control.exists()
+    with pytest.raises(RuntimeError, match="hexapod id must be"):
+        SimDriverProcess(hexapod_ids="40").start()

@@ -19,7 +19,6 @@ context=ctx)`, add it to an executor, then `trigger_configure()` and `trigger_ac
 """
 from __future__ import annotations
 
-import math
 import sys
 import threading
 import time
@@ -37,7 +36,7 @@ from std_msgs.msg import Int32MultiArray, MultiArrayDimension
 from std_srvs.srv import SetBool, Trigger
 
 from hexapod_msgs_py.conversions import MessageError, joint_state_to_lengths, lengths_to_joint_state
-from hexapod_msgs_py.names import DEFAULT_HEXAPOD_NAMESPACE, Topics
+from hexapod_msgs_py.names import ACTUATOR_NAMES, DEFAULT_HEXAPOD_NAMESPACE, Topics
 from hexapod_msgs_py.qos import COMMAND_QOS, DIAGNOSTICS_QOS, STATE_QOS, STATUS_QOS
 from hexapod_ros.can_transport import is_link_error, open_bus
 from hexapod_ros.config_loading import ConfigError
@@ -384,7 +383,6 @@ class DriverNode(LifecycleNode):
             core = self.core
             if core is None:
                 return
-            from hexapod_msgs_py.names import ACTUATOR_NAMES
             axes = [(n, *core.axis_diagnostics(i, now)) for i, n in enumerate(ACTUATOR_NAMES)]
             driver = core.driver_diagnostics()
             bus = core.bus_diagnostics(self._last_stats)
