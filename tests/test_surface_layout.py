@@ -145,3 +145,24 @@ def test_promote_policy_keeps_rim_panels_and_supports_them():
     assert promote.n_masters > drop.n_masters
     assert all(len(set(s.masters)) == 3 for s in promote.slaves)
     assert promote.n_panels == promote.n_masters + promote.n_slaves
+
+
+def test_cli_layout_json_lists_every_panel(capsys):
+    import json
+
+    from hexapod_ros.cli.main import main
+
+    assert main(["surface", "layout", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["counts"]["panels"] == 438 and len(data["panels"]) == 438
+    slaves = [p for p in data["panels"] if p["role"] == "slave"]
+    masters = {p["master"]: p for p in data["panels"] if p["role"] == "master"}
+    assert len(slaves) == 276 and len(masters) == 162
+    for p in slaves:
+        assert len(set(p["masters"])) == 3 and len(p["nodes"]) == 3
+        # each node lies halfway between the slave's centre and that master's (aperture plane)
+        for k, node in zip(p["masters"], p["nodes"]):
+            mid = 0.5 * (np.array(p["centre"][:2]) + np.array(masters[k]["centre"][:2]))
+            assert node[:2] == pytest.approx(mid, abs=1e-8)
+    assert masters[42]["namespace"] == "/surface/m042"
+    assert all(len(p["corners"]) == 6 for p in data["panels"])

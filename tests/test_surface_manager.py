@@ -249,3 +249,46 @@ def test_hold_park_resume(rclpy_context, surface_config):
         assert wait_for(lambda: probe.summaries[-1]["mode"] == "active", 10.0, spin=_spin(executor))
     finally:
         _teardown([manager, probe, *masters], executor)
+
+
+def test_zernike_and_panel_target_commands(rclpy_context, surface_config):
+    from geometry_msgs.msg import Pose, PoseArray
+
+    from hexapod_ros.rotations import rpy_to_quaternion
+
+    ref = _reference_model(surface_config)
+    manager, masters, probe, executor = _start(rclpy_context, surface_config, ["echo"] * 7)
+    zernike = probe.create_publisher(Float64MultiArray, "zernike_cmd", COMMAND_QOS)
+    targets = probe.create_publisher(PoseArray, "panel_targets", COMMAND_QOS)
+    try:
+        coeffs = [0.0, 0.0, 0.0, 2e-5, 0.0, 1e-5]  # Noll 4 (defocus) and 6 (astigmatism) [m]
+        want = ref.fit(ref.deformation(zernike={4: 2e-5, 6: 1e-5}))
+
+        def commanded(solution):
+            return lambda: all(m.commands and np.allclose(m.commands[-1], solution.master_poses[k], atol=1e-9)
+                               for k, m in enumerate(masters))
+
+        for _ in range(40):
+            zernike.publish(Float64MultiArray(data=coeffs))
+            if wait_for(commanded(want), 0.5, spin=_spin(executor)):
+                break
+        assert commanded(want)()
+        # per-panel targets: 0.1 mm piston on panel 0, a 50 urad tip on panel 5, in their frames
+        offsets = np.zeros((ref.n_panels, 6))
+        offsets[0, 2], offsets[5, 4] = 1e-4, 5e-5
+        msg = PoseArray()
+        for row in offsets:
+            pose = Pose()
+            pose.position.x, pose.position.y, pose.position.z = (float(v) for v in row[:3])
+            q = rpy_to_quaternion(row[3:])
+            pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = (float(v) for v in q)
+            msg.poses.append(pose)
+        want2 = ref.fit(ref.deformation(zernike={4: 2e-5, 6: 1e-5}, targets=offsets))
+        targets.publish(msg)
+        assert wait_for(commanded(want2), 10.0, spin=_spin(executor))
+        short = PoseArray(poses=msg.poses[:3])  # not one pose per panel: ignored
+        targets.publish(short)
+        assert wait_for(lambda: probe.summaries and probe.summaries[-1]["commanded_rms"] == pytest.approx(want2.rms),
+                        10.0, spin=_spin(executor))
+    finally:
+        _teardown([manager, probe, *masters], executor)
