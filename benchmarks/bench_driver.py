@@ -16,8 +16,6 @@ import argparse
 import json
 import os
 import platform
-import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -35,6 +33,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from hexapod_msgs_py.names import ACTUATOR_NAMES  # noqa: E402
 from hexapod_msgs_py.qos import COMMAND_QOS  # noqa: E402
 from hexapod_ros.nodes.driver_node import DriverNode  # noqa: E402
+from hexapod_ros.sim.process import SimDriverProcess  # noqa: E402
 
 H0, L0, STEP = 0.25, 0.15, 2e-6
 
@@ -68,14 +67,12 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as tmp:
         link = Path(tmp) / "bus0"
-        sim = subprocess.Popen([sys.executable, "-m", "hexapod_ros.cli.main", "sim-driver", "--link", str(link),
-                                "--status-rate", str(args.status_rate), "--max-speed", "0.1"],
-                               stdout=subprocess.PIPE, text=True, start_new_session=True)
+        sim = SimDriverProcess(link=link, extra=("--status-rate", str(args.status_rate), "--max-speed", "0.1"))
+        sim.start()
         rclpy.init()
         executor = SingleThreadedExecutor()
         node = probe = None
         try:
-            assert sim.stdout.readline().strip() == str(link)
             # a long ack timeout: resends would count as throughput that no command asked for
             overrides = {"transport.channel": str(link), "ack_timeout": 5.0, "speed_limit": 0.1,
                          "stamp_tolerance": 5.0}
@@ -148,8 +145,7 @@ def main() -> None:
                 if n is not None:
                     n.destroy_node()
             rclpy.shutdown()
-            sim.terminate()
-            sim.wait(10)
+            sim.stop()
     print(json.dumps({
         "benchmark": "driver",
         "transport": "python-can slcan over a pty to the sim-driver process",
