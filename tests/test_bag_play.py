@@ -175,20 +175,37 @@ def test_player_keeps_original_spacing_scaled_by_rate(rclpy_context, tmp_path):
     assert len(stamps) == 20 and stamps[-1] - stamps[0] > 0.4
 
 
-def test_loop_repeats_and_recorded_transient_local_qos_latches_status(rclpy_context, tmp_path):
+def test_loop_repeats_the_bag(rclpy_context, tmp_path):
     from hexapod_ros.nodes.player_node import PlayerNode
 
     sent = write_pose_bag(tmp_path / "bag", count=10)
     node = Node("loop_listener", context=rclpy_context)
-    poses = Collector(node, PoseStamped, POSE_CMD, COMMAND_QOS)
-    player = PlayerNode(tmp_path / "bag", rate=5.0, loop=True, context=rclpy_context)
+    poses = Collector(node, PoseStamped, POSE_CMD, QoSProfile(depth=1000))
+    player = PlayerNode(tmp_path / "bag", rate=2.0, loop=True, topics=[POSE_CMD], context=rclpy_context)
     thread = threading.Thread(target=player.play)
     try:
         assert spin_until(node, lambda: player._play_publishers[POSE_CMD].get_subscription_count() > 0, timeout=20)
         thread.start()
         assert spin_until(node, lambda: len(poses.items) >= 25, timeout=60)
+    finally:
         player.stop()
         thread.join(timeout=30)
+        player.destroy_node()
+        node.destroy_node()
+    assert player.result.loops >= 2
+    stamps = [m.header.stamp.sec for m in poses.items]
+    assert stamps[:20] == [m.header.stamp.sec for m in sent] * 2
+
+
+def test_recorded_transient_local_qos_latches_the_last_status_for_late_subscribers(rclpy_context, tmp_path):
+    from hexapod_ros.nodes.player_node import PlayerNode
+
+    write_pose_bag(tmp_path / "bag", count=10)
+    node = Node("late_listener", context=rclpy_context)
+    player = PlayerNode(tmp_path / "bag", rate=10.0, topics=[STATUS], context=rclpy_context)
+    try:
+        result = player.play()  # nobody listens while it plays
+        assert result.published == {STATUS: 2}
         # A subscriber that joins after the replay still gets the last status: the player
         # offered transient local because that is what the recorded publisher offered.
         late = Collector(node, DiagnosticStatus, STATUS, STATUS_QOS)
@@ -196,9 +213,6 @@ def test_loop_repeats_and_recorded_transient_local_qos_latches_status(rclpy_cont
     finally:
         player.destroy_node()
         node.destroy_node()
-    assert player.result.loops >= 2
-    stamps = [m.header.stamp.sec for m in poses.items]
-    assert stamps[:20] == [m.header.stamp.sec for m in sent] * 2
     assert late.items[-1].message == "idle"
 
 

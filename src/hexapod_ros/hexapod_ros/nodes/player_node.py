@@ -27,6 +27,12 @@ from hexapod_ros.bag.rosbag2_bag import Bag, BagError
 from hexapod_ros.nodes.recorder_node import import_message_type, qos_to_rclpy
 
 
+#: Publisher depth of replayed volatile topics (room for bursts; depth does not affect matching).
+REPLAY_DEPTH = 100
+#: Depth of replayed transient-local topics whose recorded depth is unknown (rosbag2's default).
+LATCHED_DEFAULT_DEPTH = 10
+
+
 @dataclass
 class PlaybackResult:
     """What a playback did: messages published per (output) topic, topics skipped and why."""
@@ -130,13 +136,22 @@ class PlayerNode(Node):
 
     @staticmethod
     def _recorded_qos(offers) -> QoSProfile:
+        """The offer of a replaying publisher: reliability and durability as recorded. Depth:
+        volatile topics get REPLAY_DEPTH (a reliable writer overwrites samples not yet
+        acknowledged once its history is full, so bursts need room); transient-local ones keep
+        the recorded depth, else rosbag2's 10, so late joiners get what the original latched."""
         if not offers:
-            return QoSProfile(depth=10)
+            return QoSProfile(depth=REPLAY_DEPTH)
         first = offers[0]
-        if all((o.reliability, o.durability) == (first.reliability, first.durability) for o in offers):
-            return qos_to_rclpy(first)
-        # Mixed offers: rosbag2 falls back to its default publisher offer.
-        return QoSProfile(depth=10)
+        if not all((o.reliability, o.durability) == (first.reliability, first.durability) for o in offers):
+            # Mixed offers: rosbag2 falls back to its default publisher offer.
+            return QoSProfile(depth=REPLAY_DEPTH)
+        if first.durability == "transient_local":
+            qos = qos_to_rclpy(first, default_depth=1)
+            if not (first.history == "keep_last" and first.depth > 0):
+                qos.depth = LATCHED_DEFAULT_DEPTH
+            return qos
+        return qos_to_rclpy(first, default_depth=REPLAY_DEPTH)
 
     @property
     def output_topics(self) -> dict[str, str]:
