@@ -33,6 +33,7 @@ setup(
             "driver_node = hexapod_ros.nodes.driver_node:main",
             "pose_command_node = hexapod_ros.nodes.pose_command_node:main",
             "surface_manager_node = hexapod_ros.nodes.surface_manager_node:main",
+            "surface_group_node = hexapod_ros.nodes.surface_group_node:main",
             "recorder_node = hexapod_ros.nodes.recorder_node:main",
         ],
     },

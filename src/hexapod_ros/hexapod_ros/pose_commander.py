@@ -205,7 +205,7 @@ class PoseCommander:
             return None
         if self.move is None:
             if self.state == PoseStatus.MOVING:
-                self._check_settled(now)
+                self.check_settled(now)
             return None
         elapsed = now - self.move_started
         k = int(np.searchsorted(self._move_times, elapsed - 1e-9))
@@ -217,7 +217,10 @@ class PoseCommander:
         self.setpoint = self.move.at([self._move_times[k]])[0]
         return self._move_lengths[k]
 
-    def _check_settled(self, now: float) -> None:
+    def check_settled(self, now: float) -> None:
+        """MOVING after the last sample: IDLE once the estimate is at the target, FAULT after
+        the settle timeout. Called by `measured()`; hosts that set `estimate` themselves
+        (batched forward kinematics of many hexapods) call it after doing so."""
         if self._reached():
             self._set(PoseStatus.IDLE)
         elif now > self._settle_deadline:
@@ -242,9 +245,15 @@ class PoseCommander:
         if not sol.ok[0]:
             self.reason = f"pose estimate failed: {sol.reasons[0]}"
             return None
-        self.estimate = sol.poses[0]
+        return self.accept_estimate(sol.poses[0], now)
+
+    def accept_estimate(self, pose: np.ndarray, now: float) -> np.ndarray:
+        """A pose estimate (6,) solved elsewhere (e.g. one batched forward kinematics for many
+        hexapods): recorded as the measurement of `now`, and the end of a move is checked."""
+        self.last_measurement = now
+        self.estimate = np.asarray(pose, dtype=float)
         if self.state == PoseStatus.MOVING and self.move is None:
-            self._check_settled(now)
+            self.check_settled(now)
         return self.estimate
 
     def _set(self, state: str, reason: str = "") -> None:

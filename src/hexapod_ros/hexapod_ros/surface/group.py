@@ -214,17 +214,14 @@ class MasterGroup:
         """Pose estimates of every master with a new full set of statuses, with one vectorised
         forward-kinematics call (one per master costs ~1 ms each: the group's largest cost).
 
-        Equivalent to PoseCommander.measured(): it sets `last_measurement` and `estimate`, then
-        runs the commander's own reached check for a master settling at the end of a move (where
-        the check is not available, that master goes through measured() itself). Lengths
+        Equivalent to PoseCommander.measured(), through PoseCommander.accept_estimate(). Lengths
         unchanged since the last estimate reuse it."""
         batch = []
         for m, lengths in ready:
             c = m.commander
             if m.last_lengths is not None and np.array_equal(lengths, m.last_lengths) and c.estimate is not None:
-                c.last_measurement = now
+                c.accept_estimate(c.estimate, now)
                 m.new_estimate = True
-                self._settle(c, lengths, now)
             else:
                 batch.append((m, lengths))
         if not batch:
@@ -235,25 +232,13 @@ class MasterGroup:
         sol = self.hexapod.forward_solve(lengths, guesses)
         for i, (m, q) in enumerate(batch):
             c = m.commander
-            c.last_measurement = now
             if sol.ok[i]:
-                c.estimate = sol.poses[i]
+                c.accept_estimate(sol.poses[i], now)
                 m.last_lengths = np.array(q)
                 m.new_estimate = True
-                self._settle(c, q, now)
             else:
+                c.last_measurement = now
                 c.reason = f"pose estimate failed: {sol.reasons[i]}"
-
-    @staticmethod
-    def _settle(commander: PoseCommander, lengths, now: float) -> None:
-        """The commander's reached check after a move's last sample (PoseCommander.measured's
-        other effect); its private check is used when present, else measured() itself."""
-        if commander.state == PoseStatus.MOVING and commander.move is None:
-            check = getattr(commander, "_check_settled", None)
-            if check is not None:
-                check(now)
-            else:
-                commander.measured(lengths, now)
 
     # ------------------------------------------------------------------ read-outs
     def bus_loads(self, now: float, reset: bool = True) -> list[dict]:
