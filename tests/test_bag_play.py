@@ -26,7 +26,7 @@ from rclpy.qos import QoSProfile  # noqa: E402
 from rclpy.serialization import serialize_message  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 
-from hexapod_msgs_py.qos import COMMAND_QOS, STATUS_QOS  # noqa: E402
+from hexapod_msgs_py.qos import STATUS_QOS  # noqa: E402
 
 FIXTURES = SHARED_DIR / "fixtures" / "rosbag2"
 T0 = 1_797_000_000_000_000_000
@@ -135,7 +135,7 @@ def test_rosbag2_fixtures_are_played_with_their_values(processes, rclpy_context,
 def test_play_own_bag_with_remap_rate_and_start_offset(processes, rclpy_context, tmp_path):
     sent = write_pose_bag(tmp_path / "bag", count=100)  # 1 s at 100 Hz
     node = Node("offset_listener", context=rclpy_context)
-    got = Collector(node, PoseStamped, "/sim/hexapod/pose_cmd", COMMAND_QOS)
+    got = Collector(node, PoseStamped, "/sim/hexapod/pose_cmd", QoSProfile(depth=1000))
     proc = processes.hexapod_ros("play", str(tmp_path / "bag"), "--topics", POSE_CMD, "-r", "4",
                                  "--start-offset", "0.5", "--remap", f"{POSE_CMD}:=/sim/hexapod/pose_cmd",
                                  "--wait-for-subscribers", "15")
@@ -157,7 +157,8 @@ def test_player_keeps_original_spacing_scaled_by_rate(rclpy_context, tmp_path):
     write_pose_bag(tmp_path / "bag", count=20, period_ns=50_000_000)  # 0.95 s of recording
     stamps: list[float] = []
     node = Node("rate_listener", context=rclpy_context)
-    node.create_subscription(PoseStamped, POSE_CMD, lambda m: stamps.append(time.monotonic()), COMMAND_QOS)
+    node.create_subscription(PoseStamped, POSE_CMD, lambda m: stamps.append(time.monotonic()),
+                             QoSProfile(depth=1000))
     player = PlayerNode(tmp_path / "bag", rate=2.0, topics=[POSE_CMD], context=rclpy_context)
     try:
         assert spin_until(node, lambda: player.wait_for_subscribers(0.05), timeout=20)

@@ -44,6 +44,15 @@ LATE_TOPIC = join_topic(master_namespace(1), Topics.POSE)
 FAST = RecorderConfig(scan_period=0.1, flush_period=0.2)
 
 
+def deep(qos):
+    """The suite's QoS (reliability, durability as shipped) with a writer history of 1000: a
+    reliable keep-last writer drops samples not yet acknowledged once its history is full, and
+    these tests publish bursts on a loaded machine; the recorder is what is under test."""
+    from rclpy.qos import QoSProfile
+
+    return QoSProfile(history=qos.history, depth=1000, reliability=qos.reliability, durability=qos.durability)
+
+
 def make_pose(i: int, frame: str = "hexapod_home") -> PoseStamped:
     m = PoseStamped()
     m.header.frame_id = frame
@@ -146,13 +155,13 @@ def test_in_process_recorder_records_suite_topics_with_values_times_and_qos(rclp
     ctx = rclpy_context
     pub_node = Node("bag_test_publishers", context=ctx)
     pubs = {
-        POSE_CMD: pub_node.create_publisher(PoseStamped, POSE_CMD, COMMAND_QOS),
-        POSE: pub_node.create_publisher(PoseStamped, POSE, STATE_QOS),
-        LEG_CMD: pub_node.create_publisher(JointState, LEG_CMD, COMMAND_QOS),
-        JOINT_STATES: pub_node.create_publisher(JointState, JOINT_STATES, STATE_QOS),
+        POSE_CMD: pub_node.create_publisher(PoseStamped, POSE_CMD, deep(COMMAND_QOS)),
+        POSE: pub_node.create_publisher(PoseStamped, POSE, deep(STATE_QOS)),
+        LEG_CMD: pub_node.create_publisher(JointState, LEG_CMD, deep(COMMAND_QOS)),
+        JOINT_STATES: pub_node.create_publisher(JointState, JOINT_STATES, deep(STATE_QOS)),
         STATUS: pub_node.create_publisher(DiagnosticStatus, STATUS, STATUS_QOS),
-        DIAGNOSTICS: pub_node.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS),
-        SURFACE_POSE_CMD: pub_node.create_publisher(PoseStamped, SURFACE_POSE_CMD, COMMAND_QOS),
+        DIAGNOSTICS: pub_node.create_publisher(DiagnosticArray, DIAGNOSTICS, deep(DIAGNOSTICS_QOS)),
+        SURFACE_POSE_CMD: pub_node.create_publisher(PoseStamped, SURFACE_POSE_CMD, deep(COMMAND_QOS)),
     }
     sent: dict[str, list] = {t: [] for t in pubs}
     # Published before any recorder exists: only transient-local durability can bring it in.
@@ -183,7 +192,7 @@ def test_in_process_recorder_records_suite_topics_with_values_times_and_qos(rclp
                 sent[STATUS].append(msg)
             time.sleep(0.002)
         # A topic that appears while recording is found by the graph scan.
-        late_pub = pub_node.create_publisher(PoseStamped, LATE_TOPIC, STATE_QOS)
+        late_pub = pub_node.create_publisher(PoseStamped, LATE_TOPIC, deep(STATE_QOS))
         sent[LATE_TOPIC] = []
         assert wait_for(lambda: LATE_TOPIC in everything.topic_types and late_pub.get_subscription_count() >= 1,
                         timeout=30)
@@ -260,7 +269,7 @@ def _start_recording(processes, pub_node, publisher, out: Path, *extra: str):
 @pytest.mark.parametrize("stop_signal", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_record_cli_closes_the_bag_cleanly_on_signal(processes, rclpy_context, tmp_path, stop_signal):
     pub_node = Node("bag_cli_publisher", context=rclpy_context)
-    publisher = pub_node.create_publisher(PoseStamped, POSE_CMD, COMMAND_QOS)
+    publisher = pub_node.create_publisher(PoseStamped, POSE_CMD, deep(COMMAND_QOS))
     out = tmp_path / "bag"
     try:
         proc = _start_recording(processes, pub_node, publisher, out)
@@ -282,7 +291,7 @@ def test_record_cli_closes_the_bag_cleanly_on_signal(processes, rclpy_context, t
 
 def test_sigkilled_recording_is_recovered_with_everything_received(processes, rclpy_context, tmp_path):
     pub_node = Node("bag_kill_publisher", context=rclpy_context)
-    publisher = pub_node.create_publisher(PoseStamped, POSE_CMD, COMMAND_QOS)
+    publisher = pub_node.create_publisher(PoseStamped, POSE_CMD, deep(COMMAND_QOS))
     out = tmp_path / "bag"
     try:
         proc = _start_recording(processes, pub_node, publisher, out)
@@ -305,7 +314,7 @@ def test_sigkilled_recording_is_recovered_with_everything_received(processes, rc
 
 def test_record_cli_splits_by_size_without_losing_messages(processes, rclpy_context, tmp_path):
     pub_node = Node("bag_split_publisher", context=rclpy_context)
-    publisher = pub_node.create_publisher(PoseStamped, POSE_CMD, COMMAND_QOS)
+    publisher = pub_node.create_publisher(PoseStamped, POSE_CMD, deep(COMMAND_QOS))
     out = tmp_path / "bag"
     try:
         proc = _start_recording(processes, pub_node, publisher, out, "--max-bag-size", "6000")
