@@ -28,6 +28,7 @@ from typing import Any
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.lifecycle import Node as LifecycleNode
 from rclpy.lifecycle import State, TransitionCallbackReturn
 from rclpy.parameter import Parameter
@@ -131,7 +132,8 @@ class DriverNode(LifecycleNode):
         """Thread-safe copy of state, fault reasons and bus statistics (for tests and bringup)."""
         with self._lock:
             if self.core is None:
-                return {"state": MotionState.INACTIVE.value, "faults": [], "stats": {}, "link_up": False}
+                return {"state": MotionState.INACTIVE.value, "faults": [], "stats": {}, "link_up": False,
+                        "last_rejection": ""}
             return {"state": self.core.state.value, "faults": list(self.core.fault_reasons),
                     "stats": dict(vars(self.core.stats)), "link_up": self.core.link_up,
                     "last_rejection": self.core.last_rejection}
@@ -214,7 +216,8 @@ class DriverNode(LifecycleNode):
             self._joint_pub, self._step_pub, self._diag_pub, self._status_pub,
             self.create_subscription(JointState, Topics.LEG_CMD, self._on_leg_cmd, COMMAND_QOS),
             self.create_service(Trigger, "~/home", self._on_home),
-            self.create_service(Trigger, "~/stop", self._on_stop),
+            # its own callback group: in a multi-threaded executor ~/stop never waits behind leg_cmd
+            self.create_service(Trigger, "~/stop", self._on_stop, callback_group=MutuallyExclusiveCallbackGroup()),
             self.create_service(SetBool, "~/enable", self._on_enable),
             self.create_service(Trigger, "~/recover", self._on_recover),
             # the watchdog checks several times per timeout so that it trips within ~1.25 timeouts
