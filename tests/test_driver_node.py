@@ -595,3 +595,24 @@ def test_fd_targets_send_one_frame_per_command_over_slcan(rig):
     assert r.node.snapshot()["stats"]["frames_sent"] - sent_before == state["fd_frames_received"] - fd_before >= 1
     assert wait_for(lambda: all(abs(a - (q0 + n * STEP)) < 1e-12
                                 for a, q0, n in zip(r.latest_joint_state(), HOME, expected)), TIMEOUT)
+
+
+def test_parameters_are_declared_with_descriptions_and_ranges(rclpy_context):
+    from rclpy.exceptions import InvalidParameterValueException
+
+    from hexapod_ros.driver_config import DriverConfig, flatten
+
+    node = DriverNode(namespace="/params", context=rclpy_context)
+    try:
+        defaults = flatten(DriverConfig.from_yaml())
+        for name, value in defaults.items():  # every YAML key is a parameter, with the YAML value
+            assert node.get_parameter(name).value == value
+        descriptor = node.describe_parameter("watchdog_timeout")
+        assert descriptor.read_only and "no status" in descriptor.description
+        assert (descriptor.floating_point_range[0].from_value, descriptor.floating_point_range[0].to_value) == \
+            (0.02, 60.0)
+        assert node.describe_parameter("hexapod_id").integer_range[0].to_value == 31
+    finally:
+        node.destroy_node()
+    with pytest.raises(InvalidParameterValueException):
+        DriverNode(namespace="/params2", overrides={"hexapod_id": 40}, context=rclpy_context)
