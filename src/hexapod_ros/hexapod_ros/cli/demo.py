@@ -1,7 +1,11 @@
 """`hexapod-ros demo`: the main job on its embedded default (no hardware needed).
 
-For now the kinematics demo: the paper's test poses through inverse kinematics, steps, exact
-forward kinematics and the paper's linear approximation, as a table.
+The simulated 30 m surface at its default size (162 master hexapods with their pose-command and
+driver logic and simulated steppers on simulated CAN buses, in sector processes, and the surface
+manager, all over loopback DDS), an elevation sweep recorded to an MCAP bag, and the table of
+surface RMS and efficiency against elevation before and after correction (`surface run`).
+`--kinematics` prints the one-hexapod kinematics table instead (the paper's test poses through
+inverse kinematics, steps, exact forward kinematics and the linear approximation).
 """
 from __future__ import annotations
 
@@ -28,13 +32,33 @@ DEMO_POSES = [
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("demo", help="the main job on its embedded default (simulated, no hardware)")
+    p = subparsers.add_parser("demo", help="the main job on its embedded default: the simulated surface, "
+                              "an elevation sweep, recorded to MCAP (simulated, no hardware)")
     add_config_argument(p)
-    p.add_argument("--json", action="store_true", help="JSON lines instead of a table")
+    p.add_argument("--kinematics", action="store_true", help="the one-hexapod kinematics table instead")
+    p.add_argument("--no-record", dest="record", action="store_false", help="do not record the sweep")
+    p.add_argument("--record-dir", default=None, metavar="DIR", help="bag directory (default bags/surface_<time>/)")
+    p.add_argument("--json", action="store_true", help="JSON instead of a table")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
+    if args.kinematics:
+        return run_kinematics(args)
+    from types import SimpleNamespace
+
+    from hexapod_ros.bag.recorder_config import default_bag_directory
+    from hexapod_ros.cli.surface import run_run
+
+    record = None
+    if args.record:
+        record = str(args.record_dir or default_bag_directory("surface"))
+        print(f"recording everything to {record}", flush=True)
+    return run_run(SimpleNamespace(elevations=[15.0, 30.0, 45.0, 60.0, 75.0, 90.0], groups=2, diameter=0.0,
+                                   control_rate=2.0, record=record, record_aggregate=False, json=args.json))
+
+
+def run_kinematics(args) -> int:
     hexapod = load_hexapod(args)
     offsets = np.array([p for _, p in DEMO_POSES], dtype=float)
     poses = hexapod.home_pose + offsets
