@@ -270,8 +270,8 @@ def test_process_serves_two_hexapods_over_a_pty_to_python_can_slcan(processes, t
         assert state["hexapods"]["1"]["axes"]["h3"]["commands_received"] == 0
     finally:
         bus.shutdown()
-    hosts = json.loads(send_control(control, "hosts")[3:])
-    assert hosts and not hosts[0]["open"]  # python-can closed the channel with 'C' on shutdown
+    # python-can closes the channel with 'C' on shutdown
+    assert wait_for(lambda: not json.loads(send_control(control, "hosts")[3:])[0]["open"], 15.0)
     proc.send_signal(signal.SIGINT)
     assert proc.wait(10) == 0
     assert not link.exists() and not control.exists()  # the simulator removes what it created
