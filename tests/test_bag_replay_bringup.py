@@ -37,10 +37,15 @@ class HexapodWatcher:
         self.executor.add_node(self.node)
         self.states: list[str] = []
         self.steps: list[list[int]] = []
-        self.node.create_subscription(DiagnosticStatus, f"{NS}/status", lambda m: self.states.append(m.message), STATUS_QOS)
+        self.reasons: list[str] = []
+        self.node.create_subscription(DiagnosticStatus, f"{NS}/status", self._on_status, STATUS_QOS)
         self.node.create_subscription(Int32MultiArray, f"{NS}/step_states", lambda m: self.steps.append(list(m.data)),
                                       STATE_QOS)
         self.pose_cmd = self.node.create_publisher(PoseStamped, f"{NS}/pose_cmd", COMMAND_QOS)
+
+    def _on_status(self, msg: DiagnosticStatus) -> None:
+        self.states.append(msg.message)
+        self.reasons.append(next((kv.value for kv in msg.values if kv.key == "reason"), ""))
 
     def wait(self, predicate, timeout: float) -> bool:
         return wait_for(predicate, timeout, spin=lambda: self.executor.spin_once(timeout_sec=0.05))
@@ -83,7 +88,8 @@ def tolerant_configs(directory: Path) -> list[str]:
     the replay, and on a loaded shared machine the simulator process can be starved for longer
     than the real-time watchdogs allow."""
     driver = yaml.safe_load((CONFIG_DIR / "driver.yaml").read_text())
-    driver["driver"].update(watchdog_timeout=5.0, heartbeat_timeout=5.0, stamp_tolerance=5.0)
+    driver["driver"].update(watchdog_timeout=5.0, heartbeat_timeout=5.0, stamp_tolerance=5.0, ack_timeout=1.0,
+                            max_retries=10)
     pose_command = yaml.safe_load((CONFIG_DIR / "pose_command.yaml").read_text())
     pose_command.update(driver_timeout=5.0, settle_timeout=10.0)
     (directory / "driver.yaml").write_text(yaml.safe_dump(driver))
@@ -114,7 +120,7 @@ def test_replayed_pose_cmd_stream_reproduces_the_step_counts(processes, rclpy_co
             moved = len(watcher.states)
             watcher.pose_cmd.publish(command(*target))
             assert watcher.wait(lambda: PoseStatus.MOVING in watcher.states[moved:] and watcher.settled(),
-                                timeout=60), watcher.states[-5:]
+                                timeout=60), (watcher.states[-5:], watcher.reasons[-3:])
         expected = watcher.steps[-1]
         assert expected == final_steps_of(TARGETS[-1])  # where the last command must end
         assert expected != home_steps
