@@ -26,7 +26,7 @@ import can  # noqa: E402
 import numpy as np  # noqa: E402
 
 from hexapod_ros.protocol.ids import Function, parse_id  # noqa: E402
-from hexapod_ros.sim_launcher import SimulatorProcess  # noqa: E402
+from hexapod_ros.sim.process import SimDriverProcess  # noqa: E402
 
 
 def free_port() -> int:
@@ -47,9 +47,7 @@ def main() -> None:
     from hexapod_ros.nodes.bringup import BringupOptions, HexapodBringup
 
     port = free_port()
-    sim = SimulatorProcess(extra_args=["--no-pty", "--tcp-port", str(port)])
-    # no pty: the channel file holds the socket URL; wait for the control socket instead
-    sim.start()
+    sim = SimDriverProcess(hexapod_ids="1", pty=False, tcp_port=port).start()
     url = f"socket://127.0.0.1:{port}"
     bringup = HexapodBringup(BringupOptions(sim=False, record=False, driver_overrides={
         "transport.interface": "slcan", "transport.channel": url, "hexapod_id": 1}))

@@ -8,5 +8,5 @@ quaternion_norm_tolerance: 0.01  # |norm - 1| above this is rejected; below, nor
 reached_position_tolerance: 1.0e-5   # [m] measured vs target to call a move done
 reached_angle_tolerance: 1.0e-4      # [rad]
 settle_timeout: 3.0              # [s] after the last sample, to reach the target before FAULT
-driver_timeout: 0.5              # [s] without joint_states while moving -> FAULT
+driver_timeout: 1.0              # [s] without joint_states while moving -> FAULT (the driver's own watchdog acts first)
 status_period: 1.0               # [s] status and /diagnostics republished at least this often

@@ -108,8 +108,11 @@ def test_stream_ends_on_the_target_lengths_and_every_sample_was_checked():
     assert len(sent) == pytest.approx(move.duration / CFG.control_period, abs=2)
     np.testing.assert_allclose(sent[-1], HX.inverse(target), atol=1e-15)
     assert HX.within_limits(HX.forward(sent)).all()
-    # measured at the target -> idle
-    c.measured(HX.inverse(target), now)
+    # measured one step short on one actuator: still moving; on the nearest steps: idle
+    nearest = HX.home_lengths + np.rint((HX.inverse(target) - HX.home_lengths) / 2e-6) * 2e-6
+    c.measured(nearest - [0, 0, 0, 2e-6, 0, 0], now)
+    assert c.state == PoseStatus.MOVING
+    c.measured(nearest, now)
     assert c.state == PoseStatus.IDLE
 
 
@@ -196,3 +199,14 @@ def test_estimate_is_warm_started_and_survives_bad_lengths():
     assert c.measured(HX.home_lengths * [1, 1, 1, 3, 0.1, 0.1], 0.1) is None
     np.testing.assert_allclose(c.estimate, pose, atol=1e-12)
     assert "pose estimate failed" in c.reason
+
+
+def test_rejections_in_fault_keep_the_fault_reason():
+    c = PoseCommander(HX, CFG)
+    c.fault("driver fault: v1 stalled")
+    for _ in range(3):
+        try:
+            c.command(HOME, 0.0)
+        except CommandRejected as exc:
+            c.reject(str(exc))
+    assert c.state == PoseStatus.FAULT and c.reason == "driver fault: v1 stalled"

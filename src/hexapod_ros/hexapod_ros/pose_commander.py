@@ -38,7 +38,7 @@ class PoseCommandConfig:
     reached_position_tolerance: float = 1e-5
     reached_angle_tolerance: float = 1e-4
     settle_timeout: float = 3.0
-    driver_timeout: float = 0.5
+    driver_timeout: float = 1.0
     status_period: float = 1.0
 
     def validate(self) -> None:
@@ -115,6 +115,8 @@ class PoseCommander:
     _move_lengths: np.ndarray | None = None
     _move_times: np.ndarray | None = None
     _settle_deadline: float = math.inf
+    _target_lengths: np.ndarray | None = None  # the last sample of the move [m]
+    last_lengths: np.ndarray | None = None  # the last measured lengths [m]
 
     # ------------------------------------------------------------------ commands
     def command(self, target: np.ndarray, now: float) -> StraightMove:
@@ -145,6 +147,7 @@ class PoseCommander:
         self._settle_deadline = math.inf
         self._move_times = times
         self._move_lengths = self.hexapod.inverse(poses)
+        self._target_lengths = self._move_lengths[-1]
         self.target = target
         self.setpoint = start
         self._set(PoseStatus.MOVING)
@@ -174,11 +177,14 @@ class PoseCommander:
             self._set(PoseStatus.IDLE)
 
     def reject(self, reason: str) -> None:
-        """Record a rejected command (the motion already under way, if any, continues)."""
-        if self.state != PoseStatus.MOVING and self.state != PoseStatus.FAULT:
-            self._set(PoseStatus.REJECTED, reason)
-        else:
+        """Record a rejected command. A motion under way continues (the reason is kept as the
+        last rejection); in FAULT the fault's own reason stays, so that it is never lost."""
+        if self.state == PoseStatus.FAULT:
+            return
+        if self.state == PoseStatus.MOVING:
             self.reason = reason
+        else:
+            self._set(PoseStatus.REJECTED, reason)
 
     # ------------------------------------------------------------------ streaming
     def current_pose(self, now: float) -> np.ndarray:
@@ -227,6 +233,12 @@ class PoseCommander:
             self.fault(f"target not reached within {self.config.settle_timeout:g} s after the last command")
 
     def _reached(self) -> bool:
+        """Done when every measured actuator is on the step nearest its target length (the
+        driver rounds to the nearest step, so nothing closer exists); without measured
+        lengths, when the pose estimate is within the configured tolerances."""
+        if self.last_lengths is not None and self._target_lengths is not None:
+            half_step = 0.5 * self.hexapod.step + 1e-9
+            return bool(np.abs(self.last_lengths - self._target_lengths).max() <= half_step)
         if self.estimate is None or self.target is None:
             return False
         err = np.abs(self.estimate - self.target)
@@ -245,12 +257,15 @@ class PoseCommander:
         if not sol.ok[0]:
             self.reason = f"pose estimate failed: {sol.reasons[0]}"
             return None
-        return self.accept_estimate(sol.poses[0], now)
+        return self.accept_estimate(sol.poses[0], now, lengths)
 
-    def accept_estimate(self, pose: np.ndarray, now: float) -> np.ndarray:
+    def accept_estimate(self, pose: np.ndarray, now: float, lengths=None) -> np.ndarray:
         """A pose estimate (6,) solved elsewhere (e.g. one batched forward kinematics for many
-        hexapods): recorded as the measurement of `now`, and the end of a move is checked."""
+        hexapods) from the measured `lengths` (6,) [m]: recorded as the measurement of `now`,
+        and the end of a move is checked."""
         self.last_measurement = now
+        if lengths is not None:
+            self.last_lengths = np.array(lengths, dtype=float)
         self.estimate = np.asarray(pose, dtype=float)
         if self.state == PoseStatus.MOVING and self.move is None:
             self.check_settled(now)

@@ -2,7 +2,7 @@
 
     ros2 launch hexapod_ros hexapod.launch.py [namespace:=/hexapod] [driver_config:=...] [hexapod_config:=...]
 
-For the simulated steppers, start `hexapod-ros sim-driver --pty-link /tmp/hexapod-sim` first and
+For the simulated steppers, start `hexapod-ros sim-driver --link /tmp/hexapod-sim` first and
 point the driver's slcan channel at /tmp/hexapod-sim (config/driver.yaml), or use
 `hexapod-ros bringup --sim`, which does all of this in one process.
 """

@@ -28,7 +28,6 @@ def register(subparsers) -> None:
 
 def run(args) -> int:
     from hexapod_ros.nodes.bringup import BringupError, BringupOptions, HexapodBringup
-    from hexapod_ros.sim_launcher import SimulatorError
 
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     bringup = HexapodBringup(BringupOptions(
@@ -37,7 +36,7 @@ def run(args) -> int:
         record=args.record, record_dir=args.record_dir, sim_args=args.sim_arg))
     try:
         bringup.start()
-    except (BringupError, SimulatorError, OSError, ValueError) as exc:
+    except (BringupError, RuntimeError, OSError, ValueError) as exc:
         print(f"bringup failed: {exc}", file=sys.stderr)
         bringup.shutdown()
         return 1

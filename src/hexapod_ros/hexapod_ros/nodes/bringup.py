@@ -6,19 +6,20 @@ opens its pseudo-terminal through python-can's slcan interface, exactly as it wo
 from __future__ import annotations
 
 import signal
+import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import rclpy
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.lifecycle import TransitionCallbackReturn
 
 from hexapod_msgs_py.names import DEFAULT_HEXAPOD_NAMESPACE
 from hexapod_ros.nodes.driver_node import DriverNode
 from hexapod_ros.nodes.pose_command_node import PoseCommandNode
-from hexapod_ros.sim_launcher import SimulatorProcess
+from hexapod_ros.sim.process import SimDriverProcess
 
 
 class BringupError(RuntimeError):
@@ -43,9 +44,9 @@ class HexapodBringup:
 
     def __init__(self, options: BringupOptions):
         self.options = options
-        self.sim: SimulatorProcess | None = None
+        self.sim: SimDriverProcess | None = None
         self.context = None
-        self.executor: MultiThreadedExecutor | None = None
+        self.executor: SingleThreadedExecutor | None = None
         self.driver: DriverNode | None = None
         self.pose_command: PoseCommandNode | None = None
         self.recorder = None
@@ -57,13 +58,19 @@ class HexapodBringup:
         if o.hexapod_config:
             overrides["hexapod_config"] = str(o.hexapod_config)
         if o.sim:
-            self.sim = SimulatorProcess(hexapod_ids=(1,), extra_args=o.sim_args,
-                                        hexapod_config=o.hexapod_config).start()
+            # the link is a stable path across simulator restarts (the pty name is not)
+            workdir = Path(tempfile.mkdtemp(prefix="hexapod-sim-"))
+            extra = list(o.sim_args) + (["--hexapod-config", str(o.hexapod_config)] if o.hexapod_config else [])
+            self.sim = SimDriverProcess(hexapod_ids="1", link=workdir / "tty", control=workdir / "control.sock",
+                                        extra=tuple(extra)).start()
             overrides.update({"transport.interface": "slcan", "transport.channel": self.sim.channel,
                               "hexapod_id": 1})
         self.context = rclpy.context.Context()
         rclpy.init(context=self.context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-        self.executor = MultiThreadedExecutor(context=self.context)
+        # single-threaded: rclpy's MultiThreadedExecutor busy-polls its wait set and starved the
+        # driver's CAN reader thread of the GIL; the callbacks here are short, and the bus I/O has
+        # its own thread
+        self.executor = SingleThreadedExecutor(context=self.context)
         if o.record:
             from hexapod_ros.bag.recorder_config import default_bag_directory
             from hexapod_ros.nodes.recorder_node import RecorderNode

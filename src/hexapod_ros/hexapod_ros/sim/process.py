@@ -3,11 +3,13 @@ and stop it by its pid. The simulator is always a separate process so that the d
 it through a real pseudo-terminal or socket, exactly as to an adapter."""
 from __future__ import annotations
 
+import json
 import os
 import select
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -50,7 +52,10 @@ class SimDriverProcess:
     def start(self) -> "SimDriverProcess":
         """Start the process and wait for its channel lines; raises RuntimeError if it fails."""
         # unbuffered bytes: a buffered reader could swallow the second line where select cannot see it
-        self.proc = subprocess.Popen(self.args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, bufsize=0,
+        # stderr to a file, not a pipe: nobody reads it while the simulator runs, and a full pipe
+        # would block the simulator; it is read back only to explain a failed start
+        self._stderr_file = tempfile.TemporaryFile()
+        self.proc = subprocess.Popen(self.args, stdout=subprocess.PIPE, stderr=self._stderr_file, bufsize=0,
                                      env=self.env if self.env is not None else dict(os.environ),
                                      start_new_session=True)
         try:
@@ -64,14 +69,29 @@ class SimDriverProcess:
                 pending += chunk
                 *lines, pending = pending.split(b"\n")
                 self.channels += [line.decode().strip() for line in lines if line.strip()]
+            # the channel is printed before the loop runs: wait until it serves (control answers)
+            while self.control_path is not None:
+                try:
+                    if send_control(self.control_path, "ping", timeout=1.0).startswith("ok"):
+                        break
+                except OSError:
+                    pass
+                if time.monotonic() > deadline or self.proc.poll() is not None:
+                    raise RuntimeError(f"sim-driver does not answer on {self.control_path}: {self._stderr()}")
+                time.sleep(0.02)
         except BaseException:
             self.stop()
             raise
         return self
 
+    @property
+    def pid(self) -> int | None:
+        return None if self.proc is None else self.proc.pid
+
     def _stderr(self) -> str:
         if self.proc is not None and self.proc.poll() is not None:
-            return self.proc.stderr.read().decode(errors="replace").strip()
+            self._stderr_file.seek(0)
+            return self._stderr_file.read().decode(errors="replace").strip()
         return "no channel printed in time"
 
     def control(self, line: str) -> str:
@@ -79,6 +99,18 @@ class SimDriverProcess:
         if self.control_path is None:
             raise RuntimeError("started without a control socket")
         return send_control(self.control_path, line)
+
+    def state(self, hexapod_id: int = 1) -> dict:
+        """The simulated controllers of one hexapod (per axis: steps, state, faults, ...)."""
+        reply = self.control(f"state hexapod={hexapod_id}")
+        if not reply.startswith("ok "):
+            raise RuntimeError(f"sim-driver state: {reply}")
+        return json.loads(reply[3:])
+
+    def steps(self, hexapod_id: int = 1) -> list[int]:
+        """The six step counters (v1 v2 v3 h1 h2 h3) of one simulated hexapod."""
+        axes = self.state(hexapod_id)["axes"]
+        return [int(axes[name]["steps"]) for name in ("v1", "v2", "v3", "h1", "h2", "h3")]
 
     def stop(self, timeout: float = 10.0) -> int | None:
         """SIGINT, then SIGTERM, then SIGKILL, to this pid only; returns the exit code."""
@@ -95,9 +127,9 @@ class SimDriverProcess:
                 break
             except subprocess.TimeoutExpired:
                 continue
-        for stream in (proc.stdout, proc.stderr):
-            if stream is not None:
-                stream.close()
+        if proc.stdout is not None:
+            proc.stdout.close()
+        self._stderr_file.close()
         return proc.returncode
 
     def __enter__(self) -> "SimDriverProcess":

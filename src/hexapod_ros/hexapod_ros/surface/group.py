@@ -220,7 +220,7 @@ class MasterGroup:
         for m, lengths in ready:
             c = m.commander
             if m.last_lengths is not None and np.array_equal(lengths, m.last_lengths) and c.estimate is not None:
-                c.accept_estimate(c.estimate, now)
+                c.accept_estimate(c.estimate, now, lengths)
                 m.new_estimate = True
             else:
                 batch.append((m, lengths))
@@ -233,7 +233,7 @@ class MasterGroup:
         for i, (m, q) in enumerate(batch):
             c = m.commander
             if sol.ok[i]:
-                c.accept_estimate(sol.poses[i], now)
+                c.accept_estimate(sol.poses[i], now, q)
                 m.last_lengths = np.array(q)
                 m.new_estimate = True
             else:
