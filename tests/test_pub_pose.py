@@ -1,7 +1,6 @@
 """`hexapod-ros pub-pose`: one PoseStamped on <namespace>/pose_cmd, as a user without the ros2 CLI sends it."""
 from __future__ import annotations
 
-import math
 import subprocess
 import sys
 

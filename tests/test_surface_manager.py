@@ -254,7 +254,6 @@ def test_hold_park_resume(rclpy_context, surface_config):
 def test_zernike_and_panel_target_commands(rclpy_context, surface_config):
     from geometry_msgs.msg import Pose, PoseArray
 
-    from hexapod_ros.rotations import rpy_to_quaternion
 
     ref = _reference_model(surface_config)
     manager, masters, probe, executor = _start(rclpy_context, surface_config, ["echo"] * 7)

@@ -416,7 +416,8 @@ class DriverNode(LifecycleNode):
         try:
             lengths = joint_state_to_lengths(msg)
         except MessageError as exc:
-            self._run(lambda core, now: core.reject(str(exc)), "leg_cmd")
+            reason = str(exc)
+            self._run(lambda core, now: core.reject(reason), "leg_cmd")
             self._publish_diagnostics()
             return
         stamp = msg.header.stamp
