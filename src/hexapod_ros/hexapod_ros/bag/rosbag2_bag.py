@@ -135,9 +135,14 @@ class BagWriter:
 
     # -- topics and messages ----------------------------------------------------------------
     def add_topic(self, name: str, type_name: str, offered_qos_profiles: list[QosProfile] | None = None,
-                  type_description_hash: str | None = None, definition: str | None = None) -> str:
+                  type_description_hash: str | None = None, definition: str | None = None, *,
+                  update_metadata: bool = True) -> str:
         """Declare a topic (its schema comes from the installed .msg files unless `definition` is
-        given; an uninstalled type gets an empty definition, as rosbag2 does) -> the topic name."""
+        given; an uninstalled type gets an empty definition, as rosbag2 does) -> the topic name.
+
+        metadata.yaml is rewritten to list the topic unless `update_metadata` is False: a caller
+        declaring hundreds of topics (the recorder) calls write_metadata() once afterwards, since
+        each rewrite serializes every topic."""
         if self._file is None:
             raise BagError(f"{self.bag_dir}: bag is closed")
         if name in self._topics:
@@ -154,7 +159,8 @@ class BagWriter:
                                       type_description_hash, 0), definition, encoding)
         self._topics[name] = state
         self._add_channel(state)
-        self.write_metadata()
+        if update_metadata:
+            self.write_metadata()
         return name
 
     def write(self, topic: str, log_time: int, data: bytes, publish_time: int | None = None, sequence: int = 0) -> None:

@@ -16,6 +16,14 @@ from dataclasses import dataclass, field
 
 import yaml
 
+# libyaml's emitter when PyYAML was built with it: the same text as yaml.safe_dump, about five
+# times faster, which matters for a recorder rewriting metadata.yaml of hundreds of topics.
+_SAFE_DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+
+
+def _dump(data) -> str:
+    return yaml.dump(data, Dumper=_SAFE_DUMPER, sort_keys=False, default_flow_style=False)
+
 METADATA_VERSION = 9
 METADATA_FILENAME = "metadata.yaml"
 TOP_KEY = "rosbag2_bagfile_information"
@@ -129,7 +137,7 @@ def dump_qos_profiles(profiles: list[QosProfile]) -> str:
     """Profiles -> the YAML string rosbag2 stores in MCAP channel metadata (string enums)."""
     if not profiles:
         return ""
-    return yaml.safe_dump([p.to_dict() for p in profiles], sort_keys=False, default_flow_style=False).rstrip("\n")
+    return _dump([p.to_dict() for p in profiles]).rstrip("\n")
 
 
 @dataclass
@@ -213,11 +221,11 @@ class BagMetadata:
 
     def to_yaml(self) -> str:
         """The text of metadata.yaml."""
-        return yaml.safe_dump({TOP_KEY: self.to_mapping()}, sort_keys=False, default_flow_style=False)
+        return _dump({TOP_KEY: self.to_mapping()})
 
     def serialized(self) -> str:
         """The `serialized_metadata` value of the MCAP `rosbag2` metadata record."""
-        return yaml.safe_dump(self.to_mapping(), sort_keys=False, default_flow_style=False)
+        return _dump(self.to_mapping())
 
 
 def _require(mapping: dict, key: str, kind, where: str):

@@ -175,12 +175,16 @@ def run_sweep(args) -> int:
 
 def register_run(sub) -> None:
     run = sub.add_parser("run", help="the simulated surface end to end: group processes + manager, an elevation "
-                         "sweep, RMS and efficiency before/after, optionally recorded to MCAP")
+                         "sweep, RMS and efficiency before/after, recorded to MCAP (bags/surface_<time>/ by default)")
     run.add_argument("--elevations", type=float, nargs="+", default=[15.0, 30.0, 45.0, 60.0, 75.0, 90.0])
     run.add_argument("--groups", type=int, default=2, help="group processes (sector controllers)")
     run.add_argument("--diameter", type=float, default=0.0, help="layout diameter [m] (0 = configured)")
     run.add_argument("--control-rate", type=float, default=2.0, help="[Hz] leg commands and controller statuses")
-    run.add_argument("--record", metavar="BAG_DIR", default=None, help="record to an MCAP bag (hexapod-ros record)")
+    where = run.add_mutually_exclusive_group()
+    where.add_argument("--record", metavar="BAG_DIR", default=None,
+                       help="bag directory to record to (default: bags/surface_<YYYYmmdd_HHMMSS>/ under the "
+                            "current directory; recorded by a `hexapod-ros record` child process)")
+    where.add_argument("--no-record", action="store_true", help="do not record an MCAP bag")
     run.add_argument("--record-aggregate", action="store_true",
                      help="record only the inputs and aggregate outputs (not every master's pose_cmd/pose/status)")
     run.add_argument("--json", action="store_true")
@@ -190,11 +194,16 @@ def register_run(sub) -> None:
 def run_run(args) -> int:
     import os
 
+    from hexapod_ros.bag.recorder_config import default_bag_directory
     from hexapod_ros.nodes.surface_sim import RECORD_AGGREGATE, RECORD_ALL, run_sweep
 
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    record = None if args.no_record else (args.record or str(default_bag_directory("surface")))
+    log = (lambda *a: None) if args.json else print
+    if record:
+        log(f"recording to {record}")
     result = run_sweep(args.elevations, groups=args.groups, diameter=args.diameter, control_rate=args.control_rate,
-                       record=args.record, log=(lambda *a: None) if args.json else print,
+                       record=record, log=log,
                        record_regex=RECORD_AGGREGATE if args.record_aggregate else RECORD_ALL)
     if args.json:
         print(json.dumps(result))

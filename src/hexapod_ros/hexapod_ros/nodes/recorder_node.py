@@ -45,6 +45,10 @@ _INFINITE_NS = 0x7FFFFFFFFFFFFFFF
 RECORDER_DEPTH = 1000
 #: Messages taken per callback beyond the one the executor delivered (see RecorderNode._drain).
 DRAIN_LIMIT = 256
+#: Longest time [s] one graph scan spends subscribing to new topics (see scan_graph).
+SCAN_BUDGET = 0.2
+#: metadata.yaml is rewritten by flush() at most every this many times its last write time.
+METADATA_COST_FACTOR = 20.0
 
 
 # -- QoS between rclpy and the bag's representation -------------------------------------------
@@ -183,6 +187,8 @@ class RecorderNode(Node):
         self.message_counts: dict[str, int] = {}
         self.topic_types: dict[str, str] = {}
         self._closed = False
+        self._metadata_written_at = 0.0
+        self._metadata_cost = 0.0
         self._scan_timer = self.create_timer(self.config.scan_period, self.scan_graph)
         self._flush_timer = self.create_timer(self.config.flush_period, self.flush)
         self.scan_graph()
@@ -190,35 +196,47 @@ class RecorderNode(Node):
 
     # -- discovery ------------------------------------------------------------------------
     def scan_graph(self) -> None:
-        """Subscribe to every wanted topic that has a publisher and is not recorded yet."""
+        """Subscribe to every wanted topic that has a publisher and is not recorded yet.
+
+        One scan spends at most SCAN_BUDGET seconds subscribing; topics left over are taken by
+        the next scan, so that a graph of hundreds of new topics does not hold the executor
+        (messages of topics already recorded, a stop request) for the whole catch-up."""
         if self._closed:
             return
+        deadline = time.monotonic() + SCAN_BUDGET
+        added = 0
         for topic, types in self.get_topic_names_and_types():
             if topic in self._recording_subs or topic in self._skipped or not types:
                 continue
             if not self.selection.wants(topic):
                 continue
+            if added and time.monotonic() > deadline:
+                break
             infos = [i for i in self.get_publishers_info_by_topic(topic) if i.node_name != self.get_name()
                      or i.node_namespace != self.get_namespace()]
             if not infos:
                 continue  # only subscribers so far: wait for a publisher to learn its QoS
-            self._start_recording(topic, types[0], infos)
+            if self._start_recording(topic, types[0], infos):
+                added += 1
+        if added:
+            # One metadata.yaml rewrite per scan, not per topic (each rewrite lists every topic).
+            self._write_metadata(force=True)
 
-    def _start_recording(self, topic: str, type_name: str, infos) -> None:
+    def _start_recording(self, topic: str, type_name: str, infos) -> bool:
         try:
             msg_type = import_message_type(type_name)
         except (ImportError, AttributeError) as exc:
             self._skipped.add(topic)
             self.get_logger().warning(f"not recording {topic}: type {type_name} is not installed ({exc})")
-            return
+            return False
         offers = [qos_from_rclpy(i.qos_profile) for i in infos]
         type_hash = str(infos[0].topic_type_hash) if infos else ""
         if not type_hash.startswith("RIHS01_"):
             type_hash = None  # fall back to the installed type description
         with self._lock:
             if self._closed:
-                return
-            self._writer.add_topic(topic, type_name, offers, type_hash)
+                return False
+            self._writer.add_topic(topic, type_name, offers, type_hash, update_metadata=False)
             self.message_counts.setdefault(topic, 0)
             self.topic_types[topic] = type_name
 
@@ -229,6 +247,7 @@ class RecorderNode(Node):
         self._recording_subs[topic] = self.create_subscription(
             msg_type, topic, on_message, adapt_request_to_offers(offers), raw=True)
         self.get_logger().info(f"recording {topic} [{type_name}]")
+        return True
 
     # -- writing --------------------------------------------------------------------------
     def _drain(self, topic: str) -> None:
@@ -249,6 +268,21 @@ class RecorderNode(Node):
         except InvalidHandle:
             return  # the subscription was destroyed by close(): nothing more to take
 
+    def drain_all(self) -> int:
+        """Take every message already waiting on any recorded topic (call it from the thread that
+        spins this node, while it does not spin, e.g. on a stop request before close()) -> how
+        many were taken. Messages the middleware delivered are not lost on a stop."""
+        if self._closed:
+            return 0
+        before = sum(self.message_counts.values())
+        for topic in list(self._recording_subs):
+            for _ in range(RECORDER_DEPTH // DRAIN_LIMIT + 1):
+                count = self.message_counts.get(topic, 0)
+                self._drain(topic)
+                if self.message_counts.get(topic, 0) - count < DRAIN_LIMIT:
+                    break
+        return sum(self.message_counts.values()) - before
+
     def _record(self, topic: str, data: bytes, info: dict) -> None:
         log_time = info.get("received_timestamp") or time.time_ns()
         publish_time = info.get("source_timestamp") or log_time
@@ -264,7 +298,24 @@ class RecorderNode(Node):
         with self._lock:
             if not self._closed:
                 self._writer.flush()
-                self._writer.write_metadata()
+        self._write_metadata()
+
+    def _write_metadata(self, force: bool = False) -> None:
+        """Rewrite metadata.yaml, at most every METADATA_COST_FACTOR times as long as the last
+        rewrite took (unless `force`): with hundreds of topics a rewrite takes tens of ms, and
+        doing that every flush period would cost the recorder a large part of a core. The
+        counts in metadata.yaml lag by that much at most; the MCAP files are always complete
+        up to the last flush, and close() writes the final metadata.yaml."""
+        now = time.monotonic()
+        if not force and now - self._metadata_written_at < METADATA_COST_FACTOR * self._metadata_cost:
+            return
+        with self._lock:
+            if self._closed:
+                return
+            start = time.monotonic()
+            self._writer.write_metadata()
+            self._metadata_cost = time.monotonic() - start
+            self._metadata_written_at = time.monotonic()
 
     @property
     def files(self) -> list[Path]:
@@ -325,6 +376,7 @@ def run_recorder(args: argparse.Namespace, ros_args: list[str] | None = None) ->
         executor.add_node(node)
         while not stop.is_set():
             executor.spin_once(timeout_sec=0.1)
+        node.drain_all()
         return 0
     finally:
         if node is not None:

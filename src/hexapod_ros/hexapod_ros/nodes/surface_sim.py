@@ -41,6 +41,41 @@ def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> None:
             continue
 
 
+class _RecorderWatch:
+    """Which topics wanted by the recorder's regex (and with a publisher) have no subscription of
+    the recorder node yet. `done()` polls the graph, at most every 0.5 s; a topic once seen
+    recorded is not queried again, so the whole watch costs one query per topic."""
+
+    def __init__(self, node, regex: str, recorder_name: str = "recorder") -> None:
+        from hexapod_ros.bag.recorder_config import load_recorder_config
+        from hexapod_ros.nodes.recorder_node import TopicSelection
+
+        self.node = node
+        self.selection = TopicSelection(regex=regex, exclude_regex=load_recorder_config().exclude_regex or None)
+        self.recorder_name = recorder_name
+        self.seen: set[str] = set()
+        self.missing: set[str] = set()
+        self.recorded = 0
+        self._next = 0.0
+
+    def done(self) -> bool:
+        now = time.monotonic()
+        if now < self._next:
+            return False
+        self._next = now + 0.5
+        missing = set()
+        for topic, _ in self.node.get_topic_names_and_types():
+            if topic in self.seen or not self.selection.wants(topic) or not self.node.count_publishers(topic):
+                continue
+            if any(i.node_name == self.recorder_name for i in self.node.get_subscriptions_info_by_topic(topic)):
+                self.seen.add(topic)
+            else:
+                missing.add(topic)
+        self.missing = missing
+        self.recorded = len(self.seen)
+        return bool(self.seen) and not missing
+
+
 def split_masters(n_masters: int, groups: int) -> list[tuple[int, int]]:
     """Contiguous (first, count) ranges, as even as possible."""
     groups = max(1, min(groups, n_masters))
@@ -85,8 +120,10 @@ def run_sweep(elevations, groups: int = 2, diameter: float = 0.0, control_rate: 
               "synthetic_gravity": bool(model.gravity and model.gravity.synthetic), "rows": []}
     try:
         if record:
+            # its stdout (recording to / closed ...) to our stderr: `--json` keeps stdout to itself
             children.append(subprocess.Popen([sys.executable, "-m", "hexapod_ros.cli.main", "record", "-o", record,
-                                              "-e", record_regex], env=env, start_new_session=True))
+                                              "-e", record_regex], env=env, start_new_session=True,
+                                             stdout=sys.stderr))
         for g, (first, count) in enumerate(ranges):
             children.append(subprocess.Popen(
                 [sys.executable, "-m", "hexapod_ros.nodes.surface_group_node", "--ros-args", "-r", f"__node:=sector{g}",
@@ -139,12 +176,18 @@ def run_sweep(elevations, groups: int = 2, diameter: float = 0.0, control_rate: 
             missing = [k for k, t in enumerate(core.tracks) if t.status_time is None]
             raise RuntimeError(f"masters {missing[:10]}... never reported within {startup_timeout} s")
         if record:
-            # the recorder subscribes to what it discovers: wait until it has the inputs and commands
-            import re
-            wanted = [t for t in ("/surface/elevation", f"/surface/m{model.n_masters - 1:03d}/pose_cmd")
-                      if re.search(record_regex, t)]
-            if not spin_until(lambda: all(probe.count_subscribers(t) >= 2 for t in wanted), startup_timeout):
-                log(f"warning: the recorder did not subscribe to {wanted} within {startup_timeout:g} s")
+            # the recorder subscribes to what it discovers: wait until it records every wanted topic
+            t_wait = time.monotonic()
+            unrecorded = _RecorderWatch(probe, record_regex)
+            if spin_until(unrecorded.done, startup_timeout):
+                result["recorder_subscribed_s"] = time.monotonic() - t_wait
+                log(f"recorder subscribed to {unrecorded.recorded} topics in {result['recorder_subscribed_s']:.1f} s")
+            else:
+                log(f"warning: the recorder did not subscribe to {len(unrecorded.missing)} of "
+                    f"{len(unrecorded.missing) + unrecorded.recorded} topics within {startup_timeout:g} s, "
+                    f"e.g. {sorted(unrecorded.missing)[:5]}")
+            result["recorded_topics"] = unrecorded.recorded
+            result["bag"] = record
         result["startup_s"] = time.monotonic() - t_start
         peaks["measuring"] = True
         log(f"{model.n_masters} masters up in {len(ranges)} group process(es) after {result['startup_s']:.1f} s")
