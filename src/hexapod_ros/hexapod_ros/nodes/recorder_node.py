@@ -221,6 +221,7 @@ class RecorderNode(Node):
         if added:
             # One metadata.yaml rewrite per scan, not per topic (each rewrite lists every topic).
             self._write_metadata(force=True)
+            self.get_logger().info(f"recording {added} more topic(s), {len(self._recording_subs)} in all")
 
     def _start_recording(self, topic: str, type_name: str, infos) -> bool:
         try:
@@ -246,7 +247,8 @@ class RecorderNode(Node):
 
         self._recording_subs[topic] = self.create_subscription(
             msg_type, topic, on_message, adapt_request_to_offers(offers), raw=True)
-        self.get_logger().info(f"recording {topic} [{type_name}]")
+        # per topic at debug: a surface has hundreds of topics; each scan logs one summary line
+        self.get_logger().debug(f"recording {topic} [{type_name}]")
         return True
 
     # -- writing --------------------------------------------------------------------------
