@@ -29,7 +29,10 @@ def register(subparsers) -> None:
 def run(args) -> int:
     from hexapod_ros.nodes.bringup import BringupError, BringupOptions, HexapodBringup
 
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    if args.sim:  # a simulation: DDS discovery stays on loopback whatever the shell says
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    else:  # real hardware: the deployment's DDS settings, loopback unless told otherwise
+        os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     bringup = HexapodBringup(BringupOptions(
         namespace=args.namespace, sim=args.sim, hexapod_config=args.hexapod_config,
         driver_config=args.driver_config, pose_command_config=args.pose_command_config,

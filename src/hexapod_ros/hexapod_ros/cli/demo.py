@@ -47,15 +47,12 @@ def run(args) -> int:
         return run_kinematics(args)
     from types import SimpleNamespace
 
-    from hexapod_ros.bag.recorder_config import default_bag_directory
     from hexapod_ros.cli.surface import run_run
 
-    record = None
-    if args.record:
-        record = str(args.record_dir or default_bag_directory("surface"))
-        print(f"recording everything to {record}", flush=True)
+    # exactly `hexapod-ros surface run` with its defaults (recorded to bags/surface_<time>/)
     return run_run(SimpleNamespace(elevations=[15.0, 30.0, 45.0, 60.0, 75.0, 90.0], groups=2, diameter=0.0,
-                                   control_rate=2.0, record=record, record_aggregate=False, json=args.json))
+                                   control_rate=2.0, record=args.record_dir, no_record=not args.record,
+                                   record_aggregate=False, json=args.json))
 
 
 def run_kinematics(args) -> int:

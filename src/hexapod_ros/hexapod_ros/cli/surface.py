@@ -197,7 +197,8 @@ def run_run(args) -> int:
     from hexapod_ros.bag.recorder_config import default_bag_directory
     from hexapod_ros.nodes.surface_sim import RECORD_AGGREGATE, RECORD_ALL, run_sweep
 
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    # always simulated: DDS discovery stays on loopback whatever the shell says
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     record = None if args.no_record else (args.record or str(default_bag_directory("surface")))
     log = (lambda *a: None) if args.json else print
     if record:
