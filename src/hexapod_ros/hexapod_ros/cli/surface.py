@@ -200,9 +200,7 @@ def run_run(args) -> int:
     # always simulated: DDS discovery stays on loopback whatever the shell says
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     record = None if args.no_record else (args.record or str(default_bag_directory("surface")))
-    log = (lambda *a: None) if args.json else print
-    if record:
-        log(f"recording to {record}")
+    log = (lambda *a: None) if args.json else print  # the recorder itself says where it records
     result = run_sweep(args.elevations, groups=args.groups, diameter=args.diameter, control_rate=args.control_rate,
                        record=record, log=log,
                        record_regex=RECORD_AGGREGATE if args.record_aggregate else RECORD_ALL)
