@@ -182,9 +182,9 @@ def test_default_report_first_mode_is_dominated_by_the_arms():
 @pytest.mark.parametrize("start, end", [((0.1, 0.2, -0.3), (0.9, -0.4, 0.5)), ((0, 0, 0), (0, 0, 0.7)),
                                         ((0.2, 0.1, 0.0), (0.2, 0.8, 0.0))])
 def test_stiffness_matches_calfem_beam3e(start, end):
-    """Cross-check with CALFEM's beam3e (the element the paper used), when calfem-python is
-    installed: the same global 12x12 stiffness for an oblique element with Iy != Iz."""
-    cfc = pytest.importorskip("calfem.core")
+    """Cross-check with CALFEM's beam3e (the element the paper used; calfem-python is installed
+    from requirements-nodeps.txt): the same global 12x12 stiffness for an oblique element, Iy != Iz."""
+    import calfem.core as cfc
     from hexapod_ros.analysis.fem_beam import element_axes, to_global
 
     start, end = np.array([start], dtype=float), np.array([end], dtype=float)

@@ -1,7 +1,6 @@
 """Section 8: actuator counts and Ruze sensitivity against hand arithmetic and the formula."""
 from __future__ import annotations
 
-import importlib
 import math
 
 import pytest
@@ -49,25 +48,9 @@ def test_sensitivity_table_values():
 
 def test_counts_come_from_the_layout_when_it_exists():
     result = surface_study.run(SurfaceSettings())
-    try:
-        layout_module = importlib.import_module("hexapod_ros.surface.layout")
-    except ImportError:
-        pytest.skip("no surface layout module in this tree")
-    layout = layout_module.default_layout()
+    from hexapod_ros.surface.layout import default_layout
+
+    layout = default_layout()
     assert result["count_source"] == "hexapod_ros.surface.layout"
     assert result["counts"]["panels"] == len(layout.panels) and result["counts"]["masters"] == len(layout.masters)
     assert result["counts"]["msc_actuators"] == 6 * len(layout.masters)
-
-
-def test_counts_fall_back_to_the_paper_labelled(monkeypatch):
-    real_import = importlib.import_module
-
-    def no_layout(name, *args, **kwargs):
-        if name == "hexapod_ros.surface.layout":
-            raise ImportError("hidden by the test")
-        return real_import(name, *args, **kwargs)
-
-    monkeypatch.setattr(surface_study.importlib, "import_module", no_layout)
-    result = surface_study.run(SurfaceSettings())
-    assert result["count_source"].startswith("paper's published counts")
-    assert result["counts"]["classic_actuators"] == 1314 and result["layout"] is None

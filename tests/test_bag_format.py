@@ -29,7 +29,7 @@ from hexapod_ros.bag.rosbag2_metadata import (
     METADATA_FILENAME, MetadataError, QosProfile, parse_metadata_yaml, parse_qos_profiles,
 )
 
-rclpy_serialization = pytest.importorskip("rclpy.serialization")
+import rclpy.serialization as rclpy_serialization  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
 from geometry_msgs.msg import PoseStamped  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402

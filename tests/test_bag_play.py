@@ -17,7 +17,7 @@ from hexapod_ros.bag.rosbag2_metadata import QosProfile
 
 pytestmark = pytest.mark.ros
 
-rclpy = pytest.importorskip("rclpy")
+import rclpy  # noqa: E402,F401  (a missing rclpy fails the suite, never skips it)
 from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
 from geometry_msgs.msg import PoseStamped  # noqa: E402
 from rcl_interfaces.msg import ParameterEvent  # noqa: E402

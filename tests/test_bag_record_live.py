@@ -22,7 +22,7 @@ from hexapod_ros.bag.recorder_config import RecorderConfig
 
 pytestmark = pytest.mark.ros
 
-rclpy = pytest.importorskip("rclpy")
+import rclpy  # noqa: E402  (a missing rclpy fails the suite, never skips it)
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
 from geometry_msgs.msg import PoseStamped  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402

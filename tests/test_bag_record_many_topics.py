@@ -23,7 +23,7 @@ from conftest import wait_for
 
 pytestmark = pytest.mark.ros
 
-rclpy = pytest.importorskip("rclpy")
+import rclpy  # noqa: E402,F401  (a missing rclpy fails the suite, never skips it)
 from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
 from geometry_msgs.msg import PoseStamped  # noqa: E402
 from rclpy.node import Node  # noqa: E402

@@ -13,8 +13,8 @@ from conftest import CONFIG_DIR, wait_for
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
-rclpy = pytest.importorskip("rclpy")
-pytest.importorskip("hexapod_ros.cli.bringup")
+import rclpy  # noqa: E402,F401  (a missing rclpy fails the suite, never skips it)
+import hexapod_ros.cli.bringup  # noqa: E402,F401
 from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
 from geometry_msgs.msg import PoseStamped  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402

@@ -13,7 +13,7 @@ from hexapod_ros.bag.report import collect, pose_errors, write_report
 from hexapod_ros.bag.rosbag2_bag import Bag, BagWriter
 from hexapod_ros.bag.rosbag2_metadata import QosProfile
 
-rclpy_serialization = pytest.importorskip("rclpy.serialization")
+import rclpy.serialization as rclpy_serialization  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
 from geometry_msgs.msg import PoseStamped  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402

@@ -2,7 +2,6 @@
 simulated surface, an elevation sweep, recorded to MCAP, and the table it prints."""
 from __future__ import annotations
 
-import json
 import re
 import subprocess
 import sys

@@ -12,7 +12,7 @@ import pytest
 import yaml
 from conftest import CONFIG_DIR, wait_for
 
-rclpy = pytest.importorskip("rclpy")
+import rclpy  # noqa: E402  (a missing rclpy fails the suite, never skips it)
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 

@@ -75,7 +75,7 @@ def test_a_faulted_master_stops_alone():
 
 
 # ---------------------------------------------------------------------- over DDS, two processes
-rclpy = pytest.importorskip("rclpy")
+import rclpy  # noqa: E402,F401  (a missing rclpy fails the suite, never skips it)
 
 
 @pytest.fixture

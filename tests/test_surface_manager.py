@@ -9,7 +9,7 @@ import pytest
 import yaml
 from conftest import CONFIG_DIR, wait_for
 
-rclpy = pytest.importorskip("rclpy")
+import rclpy  # noqa: E402,F401  (a missing rclpy fails the suite, never skips it)
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
 from geometry_msgs.msg import PoseStamped  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402

@@ -6,7 +6,6 @@ module is importable, otherwise from the paper's published panel counts, labelle
 """
 from __future__ import annotations
 
-import importlib
 
 import numpy as np
 
@@ -37,33 +36,22 @@ def actuator_counts(panels: int, masters: int) -> dict:
     }
 
 
-def layout_counts() -> tuple[dict | None, str]:
-    """(panels, masters) from the project's surface layout, or (None, why not)."""
-    try:
-        module = importlib.import_module("hexapod_ros.surface.layout")
-    except ImportError as exc:
-        return None, f"hexapod_ros.surface.layout not importable ({exc})"
-    try:
-        return _counts_from_layout_module(module), "hexapod_ros.surface.layout"
-    except Exception as exc:  # the layout exists but its interface is not the expected one
-        return None, f"hexapod_ros.surface.layout present but not usable here ({type(exc).__name__}: {exc})"
+def layout_counts() -> tuple[dict, str]:
+    """Counts of the packaged default layout (hexapod_ros.surface.layout), and their source."""
+    from hexapod_ros.surface.layout import MASTER, default_layout
 
-
-def _counts_from_layout_module(module) -> dict:
-    """Build the packaged default layout (`default_layout()`) and read its counts."""
-    layout = module.default_layout()
+    layout = default_layout()
     corners = [p.corners[:, :2] for p in layout.panels]
     return {"panels": layout.n_panels, "masters": layout.n_masters, "slaves": layout.n_slaves,
             "pattern": layout.pattern, "diameter_m": layout.diameter, "focal_length_m": layout.focal_length,
             "notes": dict(layout.notes), "_corners": corners,
-            "_is_master": [p.role == module.MASTER for p in layout.panels]}
+            "_is_master": [p.role == MASTER for p in layout.panels]}, "hexapod_ros.surface.layout"
 
 
 def run(settings: SurfaceSettings) -> dict:
     found, source = layout_counts()
-    counts = actuator_counts(found["panels"], found["masters"]) if found else actuator_counts(
-        PAPER_COUNTS["panels"], PAPER_COUNTS["masters"])
-    if found and found["slaves"] != counts["slaves"]:
+    counts = actuator_counts(found["panels"], found["masters"])
+    if found["slaves"] != counts["slaves"]:
         # a layout may drop unsupported panels; report its own slave count, not panels - masters
         counts["slaves"] = found["slaves"]
     errors = np.array(settings.panel_errors)
@@ -79,10 +67,10 @@ def run(settings: SurfaceSettings) -> dict:
     combined = [ruze.combined_surface_rms({n: float(e) for n in ruze.RUZE_COEFFICIENTS}) for e in errors]
     pst = [ruze.combined_surface_rms({"piston": float(e), "tilt/tip": float(e)}) for e in errors]
     return {
-        "count_source": source if found else f"paper's published counts (section 5.2); {source}",
-        "layout": {k: v for k, v in found.items() if not k.startswith("_")} if found else None,
-        "_layout_corners": found["_corners"] if found else None,
-        "_layout_is_master": found["_is_master"] if found else None,
+        "count_source": source,
+        "layout": {k: v for k, v in found.items() if not k.startswith("_")},
+        "_layout_corners": found["_corners"],
+        "_layout_is_master": found["_is_master"],
         "counts": counts,
         "paper_counts": PAPER_COUNTS,
         "wavelength_m": settings.wavelength,

@@ -92,7 +92,6 @@ def run_sweep(elevations, groups: int = 2, diameter: float = 0.0, control_rate: 
               record: str | None = None, settle_timeout: float = 120.0, startup_timeout: float = 120.0,
               log=print, record_regex: str = RECORD_ALL) -> dict:
     """Run the sweep (see the module text); returns a JSON-ready dict of rows and measurements."""
-    import numpy as np
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
