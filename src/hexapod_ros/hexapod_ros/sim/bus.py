@@ -136,6 +136,16 @@ class SimBus:
         return deadline
 
     # -- host -> controllers -------------------------------------------------------------------
+    def _commanded_hexapod(self, hexapod_id: int):
+        """The served hexapod a command frame is for, or None if it is not served or the frame
+        is lost to an injected `drop-commands` fault (counted)."""
+        hexapod = self.hexapods.get(hexapod_id)
+        if hexapod is not None and hexapod.drop_commands > 0:
+            hexapod.drop_commands -= 1
+            hexapod.commands_dropped += 1
+            return None
+        return hexapod
+
     def receive(self, message: can.Message, now: float) -> None:
         """One frame from the host; frames not addressed to a served hexapod are ignored."""
         self.advance(now)
@@ -153,26 +163,16 @@ class SimBus:
                 hexapod.estops_received += 1
                 for axis in hexapod.axes:
                     axis.estop()
-        elif fid.function == Function.AXIS_COMMAND and isinstance(decoded.payload, AxisCommand):
-            hexapod = self.hexapods.get(fid.hexapod)
+        elif fid.function == Function.AXIS_COMMAND:
+            hexapod = self._commanded_hexapod(fid.hexapod)
             if hexapod is None:
                 return
-            if hexapod.drop_commands > 0:
-                hexapod.drop_commands -= 1
-                hexapod.commands_dropped += 1
-                return
-            hexapod.axes[fid.axis].command(decoded.payload)
-        elif fid.function == Function.AXIS_COMMAND and isinstance(decoded.payload, HexapodTargets):
-            hexapod = self.hexapods.get(fid.hexapod)
-            if hexapod is None:
-                return
-            if hexapod.drop_commands > 0:
-                hexapod.drop_commands -= 1
-                hexapod.commands_dropped += 1
-                return
-            hexapod.fd_frames_received += 1
-            for index, axis in enumerate(hexapod.axes):
-                axis.command(decoded.payload.axis_command(index))
+            if isinstance(decoded.payload, AxisCommand):
+                hexapod.axes[fid.axis].command(decoded.payload)
+            elif isinstance(decoded.payload, HexapodTargets):
+                hexapod.fd_frames_received += 1
+                for index, axis in enumerate(hexapod.axes):
+                    axis.command(decoded.payload.axis_command(index))
         # statuses and heartbeats of other controllers on the bus are not for us
 
     # -- controllers -> host -------------------------------------------------------------------
