@@ -111,3 +111,16 @@ def wait_for(predicate, timeout: float, interval: float = 0.02, spin=None) -> bo
         else:
             time.sleep(interval)
     return bool(predicate())
+
+
+def write_surface_config(directory: Path, **manager: float) -> Path:
+    """A copy of config/surface.yaml in `directory` with the gravity table by absolute path and
+    the given `manager` settings (e.g. status_timeout, publish_period); returns its path."""
+    import yaml
+
+    data = yaml.safe_load((CONFIG_DIR / "surface.yaml").read_text())
+    data["model"]["gravity_table"] = str(CONFIG_DIR / "surface_gravity_synthetic.yaml")
+    data["manager"].update(manager)
+    path = directory / "surface.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path

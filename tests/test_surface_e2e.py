@@ -9,8 +9,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-import yaml
-from conftest import CONFIG_DIR, wait_for
+from conftest import wait_for, write_surface_config
 
 import rclpy  # noqa: E402  (a missing rclpy fails the suite, never skips it)
 
@@ -21,12 +20,7 @@ DIAMETER = 4.0  # no hole: 4 panels, 3 masters around 1 slave
 
 @pytest.fixture
 def surface_config(tmp_path):
-    data = yaml.safe_load((CONFIG_DIR / "surface.yaml").read_text())
-    data["model"]["gravity_table"] = str(CONFIG_DIR / "surface_gravity_synthetic.yaml")
-    data["manager"].update(status_timeout=5.0, publish_period=0.25)
-    path = tmp_path / "surface.yaml"
-    path.write_text(yaml.safe_dump(data))
-    return path
+    return write_surface_config(tmp_path, status_timeout=5.0, publish_period=0.25)
 
 
 def test_reduced_surface_on_the_real_per_master_stack(processes, rclpy_context, surface_config):

@@ -8,8 +8,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-import yaml
-from conftest import CONFIG_DIR, wait_for
+from conftest import wait_for, write_surface_config
 
 from hexapod_msgs_py.names import PoseStatus
 from hexapod_ros.surface.group import GroupConfig, MasterGroup
@@ -80,12 +79,7 @@ import rclpy  # noqa: E402,F401  (a missing rclpy fails the suite, never skips i
 
 @pytest.fixture
 def surface_config(tmp_path):
-    data = yaml.safe_load((CONFIG_DIR / "surface.yaml").read_text())
-    data["model"]["gravity_table"] = str(CONFIG_DIR / "surface_gravity_synthetic.yaml")
-    data["manager"].update(status_timeout=4.0, publish_period=0.25)
-    path = tmp_path / "surface.yaml"
-    path.write_text(yaml.safe_dump(data))
-    return path
+    return write_surface_config(tmp_path, status_timeout=4.0, publish_period=0.25)
 
 
 def test_surface_split_over_two_group_processes(processes, rclpy_context, surface_config):

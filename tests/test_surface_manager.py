@@ -6,8 +6,7 @@ import json
 
 import numpy as np
 import pytest
-import yaml
-from conftest import CONFIG_DIR, wait_for
+from conftest import wait_for, write_surface_config
 
 import rclpy  # noqa: E402,F401  (a missing rclpy fails the suite, never skips it)
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
@@ -82,12 +81,7 @@ class Probe(Node):
 
 @pytest.fixture
 def surface_config(tmp_path):
-    data = yaml.safe_load((CONFIG_DIR / "surface.yaml").read_text())
-    data["model"]["gravity_table"] = str(CONFIG_DIR / "surface_gravity_synthetic.yaml")
-    data["manager"].update(status_timeout=1.5, publish_period=0.2)
-    path = tmp_path / "surface.yaml"
-    path.write_text(yaml.safe_dump(data))
-    return path
+    return write_surface_config(tmp_path, status_timeout=1.5, publish_period=0.2)
 
 
 def _reference_model(path) -> SurfaceModel:
