@@ -392,16 +392,13 @@ def run_recorder(args: argparse.Namespace, ros_args: list[str] | None = None) ->
             signal.signal(sig, handler)
 
 
-def _ros_arguments(argv: list[str]) -> list[str]:
-    """The `--ros-args ...` part of argv (what `ros2 run` passes for rcl), nothing else."""
-    return argv[argv.index("--ros-args"):] if "--ros-args" in argv else []
-
-
 def main(argv: list[str] | None = None) -> int:
+    from hexapod_ros.nodes.spinning import ros_arguments
+
     parser = argparse.ArgumentParser(prog="recorder_node", description="Record topics to a rosbag2 MCAP bag.")
     add_record_arguments(parser)
     args = parser.parse_args(rclpy.utilities.remove_ros_args(sys.argv)[1:] if argv is None else argv)
-    return run_recorder(args, _ros_arguments(sys.argv) if argv is None else None)
+    return run_recorder(args, ros_arguments(sys.argv) if argv is None else None)
 
 
 if __name__ == "__main__":
