@@ -338,3 +338,33 @@ def test_simulator_death_mid_move_faults_and_nothing_moves_until_recovered(proce
         assert moves > 0
     finally:
         operator.close()
+
+
+def test_the_bringup_records_a_one_shot_pose_command(processes, tmp_path):
+    """Recording is on by default; a pose_cmd from a publisher that lives for one message (as
+    `ros2 topic pub --once` or pub-pose) is in the bag, with its values, beside the motion."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    bag = tmp_path / "bag"
+    proc = processes.hexapod_ros("bringup", "--sim", "--record-dir", str(bag))
+    lines: list[str] = []
+    threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True).start()
+    assert wait_for(lambda: any("Ctrl-C stops everything" in line for line in lines), 60), "".join(lines)
+    pub = processes.hexapod_ros("pub-pose", "0.002", "0", "0.001", "--frame", "hexapod_home")
+    assert pub.wait(60) == 0
+    time.sleep(3.0)  # the move (2 mm) and its joint states
+    processes.stop(proc)
+    assert proc.returncode == 0
+    poses, joint_states = [], 0
+    for path in sorted(bag.glob("*.mcap")):
+        with open(path, "rb") as stream:
+            for _, channel, _, msg in make_reader(stream, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+                if channel.topic == "/hexapod/pose_cmd":
+                    poses.append(msg)
+                elif channel.topic == "/hexapod/joint_states":
+                    joint_states += 1
+    assert len(poses) == 1
+    assert poses[0].header.frame_id == "hexapod_home"
+    assert (poses[0].pose.position.x, poses[0].pose.position.z) == (0.002, 0.001)
+    assert joint_states > 10

@@ -16,7 +16,8 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.lifecycle import TransitionCallbackReturn
 
-from hexapod_msgs_py.names import DEFAULT_HEXAPOD_NAMESPACE
+from hexapod_msgs_py.names import DEFAULT_HEXAPOD_NAMESPACE, Topics
+from hexapod_msgs_py.qos import COMMAND_QOS
 from hexapod_ros.nodes.driver_node import DriverNode
 from hexapod_ros.nodes.pose_command_node import PoseCommandNode
 from hexapod_ros.sim.process import SimDriverProcess
@@ -79,6 +80,8 @@ class HexapodBringup:
             # everything of this hexapod and the diagnostics, as `ros2 bag record` with a regex
             ns = o.namespace.rstrip("/")
             self.recorder = RecorderNode(self.bag_dir, regex=f"^({ns}/|/diagnostics$)", context=self.context)
+            # pose commands often come from one-shot publishers (ros2 topic pub --once, pub-pose)
+            self.recorder.expect(f"{ns}/{Topics.POSE_CMD}", "geometry_msgs/msg/PoseStamped", COMMAND_QOS)
             self.executor.add_node(self.recorder)
         self.driver = DriverNode(namespace=o.namespace, overrides=overrides, config_file=o.driver_config,
                                  context=self.context)

@@ -224,16 +224,28 @@ class RecorderNode(Node):
             self.get_logger().info(f"recording {added} more topic(s), {len(self._recording_subs)} in all")
 
     def _start_recording(self, topic: str, type_name: str, infos) -> bool:
+        offers = [qos_from_rclpy(i.qos_profile) for i in infos]
+        type_hash = str(infos[0].topic_type_hash) if infos else ""
+        if not type_hash.startswith("RIHS01_"):
+            type_hash = None  # fall back to the installed type description
+        return self._subscribe(topic, type_name, offers, type_hash)
+
+    def expect(self, topic: str, type_name: str, qos: QoSProfile) -> bool:
+        """Record `topic` from now on, before any publisher of it exists, with the QoS its
+        publishers are known to offer. For command topics whose publishers live for one message
+        (`ros2 topic pub --once`, `hexapod-ros pub-pose`): waiting for the graph scan to see the
+        publisher would lose exactly that message."""
+        if topic in self._recording_subs:
+            return True
+        return self._subscribe(topic, type_name, [qos_from_rclpy(qos)], None)
+
+    def _subscribe(self, topic: str, type_name: str, offers: list[QosProfile], type_hash) -> bool:
         try:
             msg_type = import_message_type(type_name)
         except (ImportError, AttributeError) as exc:
             self._skipped.add(topic)
             self.get_logger().warning(f"not recording {topic}: type {type_name} is not installed ({exc})")
             return False
-        offers = [qos_from_rclpy(i.qos_profile) for i in infos]
-        type_hash = str(infos[0].topic_type_hash) if infos else ""
-        if not type_hash.startswith("RIHS01_"):
-            type_hash = None  # fall back to the installed type description
         with self._lock:
             if self._closed:
                 return False
