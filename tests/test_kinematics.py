@@ -314,3 +314,20 @@ def test_forward_rejects_non_positive_arm_lengths():
 def test_from_steps_rejects_fractional_counters():
     with pytest.raises(InputError, match="integers"):
         HX.from_steps([0.5, 0, 0, 0, 0, 0])
+
+
+def test_the_candidate_filter_drops_no_assembly_mode(monkeypatch):
+    """The pre-Newton filter of back-substituted candidates (a speed-up) finds exactly the modes
+    that polishing every candidate finds, over wide random lengths (up to four modes)."""
+    import hexapod_ros.assembly_modes as modes_module
+
+    rng = np.random.default_rng(11)
+    configs = [Q0 + rng.uniform(-1, 1, 6) * [0.03, 0.03, 0.03, 0.06, 0.06, 0.06] for _ in range(120)]
+    filtered = [HX.assembly_modes(q) for q in configs]
+    monkeypatch.setattr(modes_module, "CANDIDATE_TOLERANCE", np.inf)
+    unfiltered = [HX.assembly_modes(q) for q in configs]
+    assert max(len(m) for m in unfiltered) >= 4
+    for a, b in zip(filtered, unfiltered):
+        assert len(a) == len(b)
+        for mode in b:
+            assert np.abs(a - mode).max(axis=1).min() < 1e-10

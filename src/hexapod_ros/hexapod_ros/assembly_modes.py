@@ -23,6 +23,8 @@ from hexapod_ros import arm_angles
 _T = np.array([[1.0, 0.0, 1.0], [1.0, 0.0, -1.0], [0.0, 2.0, 0.0]])  # (1+t^2, 1-t^2, 2t) = T (1, t, t^2)
 _SAMPLES = 32
 _DEGREE = 16
+#: Back-substituted candidates whose three side errors exceed this [m] are not solutions.
+CANDIDATE_TOLERANCE = 5e-3
 
 
 def _pair_matrix(base_points, side_lengths, lengths, refs, i, j, k) -> np.ndarray:
@@ -140,8 +142,16 @@ def solve_all(base_points, side_lengths, home_arm_angles, lengths: np.ndarray) -
     if not starts:
         return np.zeros((0, 3))
     init = np.array(starts)
-    batch = np.broadcast_to(lengths, (init.shape[0], 6))
-    sol = arm_angles.solve(base_points, side_lengths, np.ascontiguousarray(batch), init, max_iterations=60)
+    batch = np.ascontiguousarray(np.broadcast_to(lengths, (init.shape[0], 6)))
+    # Of the four (t2, t3) pairs back-substituted for each root, only the one that also closes the
+    # third side is a solution; the others would take Newton's full iteration budget to fail.
+    # A loose test (the roots are accurate to ~1e-8 m; near a tangency to ~1e-4 m) keeps every
+    # real candidate and drops the wrong pairs.
+    closes = np.abs(arm_angles.constraint_residuals(base_points, side_lengths, batch, init)).max(axis=1) < CANDIDATE_TOLERANCE
+    if not closes.any():
+        return np.zeros((0, 3))
+    init, batch = init[closes], batch[closes]
+    sol = arm_angles.solve(base_points, side_lengths, batch, init, max_iterations=60)
     found = np.mod(sol.angles[sol.converged] - refs + np.pi, 2 * np.pi) - np.pi + refs
     unique: list[np.ndarray] = []
     for angles in found:
