@@ -4,6 +4,9 @@ from __future__ import annotations
 import math
 import time
 
+#: [s] the subscription count must stay unchanged this long before the one message goes out
+SETTLE = 0.5
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("pub-pose", help="publish one geometry_msgs/PoseStamped on <namespace>/pose_cmd")
@@ -46,6 +49,14 @@ def run(args) -> int:
         if pub.get_subscription_count() == 0:
             print(f"pub-pose: nobody subscribes {topic} (is the bringup running, in this ROS_DOMAIN_ID?)")
             return 1
+        # A volatile message reaches only the readers matched when it is published: besides the
+        # pose-command node, let every other subscriber (the bringup's recorder) match first,
+        # i.e. wait until the count has not changed for SETTLE seconds.
+        count, since = pub.get_subscription_count(), time.monotonic()
+        while time.monotonic() - since < SETTLE and time.monotonic() < deadline:
+            rclpy.spin_once(node, timeout_sec=0.05)
+            if pub.get_subscription_count() != count:
+                count, since = pub.get_subscription_count(), time.monotonic()
         msg = pose_to_stamped(values[:3], rpy_to_quaternion(values[3:]), args.frame, node.get_clock().now().to_msg())
         pub.publish(msg)
         # give the reliable writer a moment to deliver before the node goes away

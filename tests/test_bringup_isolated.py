@@ -1,0 +1,84 @@
+"""Bringup tests that start a bringup of their own. In a module of their own, so that the module-
+scoped bringup of test_bringup.py (same domain, same /hexapod namespace) is gone before they run."""
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from bringup_helpers import Bringup, Operator, move_and_wait
+from conftest import wait_for
+from hexapod_ros.sim.server import send_control
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+
+def test_simulator_death_mid_move_faults_and_nothing_moves_until_recovered(processes, rclpy_context):
+    bringup = Bringup(processes)
+    operator = Operator(rclpy_context)
+    try:
+        link = bringup.channel
+        workdir = Path(bringup.control).parent
+        mark = operator.publish([0.0, 0.0, 0.015])
+        assert operator.until(lambda: operator.seen_since(mark, "moving"), 10)
+        operator.pause(0.7)
+        bringup.kill_simulator()
+        assert operator.until(lambda: operator.state() == "fault", 10), operator.state()
+        # the simulator comes back on the same link
+        processes.hexapod_ros("sim-driver", "--hexapod-ids", "1", "--link", link,
+                              "--channel-file", str(workdir / "channel2"), "--control", str(workdir / "control2.sock"))
+        assert wait_for(lambda: (workdir / "control2.sock").exists(), 20)
+        control = str(workdir / "control2.sock")
+
+        def sim_moves():
+            import json
+            state = json.loads(send_control(control, "state hexapod=1")[3:])
+            return sum(a["moves_started"] for a in state["axes"].values()), [a["steps"] for a in state["axes"].values()]
+
+        operator.pause(2.0)  # time for the driver to reconnect
+        mark = operator.publish([0.0, 0.0, 0.005])
+        # refused: still in fault, and the reason says so
+        assert operator.until(lambda: "in fault" in operator.reason(), 10), operator.reason()
+        assert operator.state() == "fault"
+        operator.pause(1.0)
+        assert sim_moves() == (0, [0] * 6)  # nothing moved behind the user's back
+        result = operator.call("/hexapod/pose_command/recover")
+        assert result.success, result.message
+        assert operator.until(lambda: operator.state() == "idle", 10), (operator.state(), operator.reason())
+        move_and_wait(operator, [0.0, 0.0, 0.004])
+        moves, steps = sim_moves()
+        assert moves > 0
+    finally:
+        operator.close()
+
+
+def test_the_bringup_records_a_one_shot_pose_command(processes, tmp_path):
+    """Recording is on by default; a pose_cmd from a publisher that lives for one message (as
+    `ros2 topic pub --once` or pub-pose) is in the bag, with its values, beside the motion."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    bag = tmp_path / "bag"
+    proc = processes.hexapod_ros("bringup", "--sim", "--record-dir", str(bag))
+    lines: list[str] = []
+    threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True).start()
+    assert wait_for(lambda: any("Ctrl-C stops everything" in line for line in lines), 60), "".join(lines)
+    pub = processes.hexapod_ros("pub-pose", "0.002", "0", "0.001", "--frame", "hexapod_home")
+    assert pub.wait(60) == 0
+    time.sleep(3.0)  # the move (2 mm) and its joint states
+    processes.stop(proc)
+    assert proc.returncode == 0
+    poses, joint_states = [], 0
+    for path in sorted(bag.glob("*.mcap")):
+        with open(path, "rb") as stream:
+            for _, channel, _, msg in make_reader(stream, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+                if channel.topic == "/hexapod/pose_cmd":
+                    poses.append(msg)
+                elif channel.topic == "/hexapod/joint_states":
+                    joint_states += 1
+    assert len(poses) == 1
+    assert poses[0].header.frame_id == "hexapod_home"
+    assert (poses[0].pose.position.x, poses[0].pose.position.z) == (0.002, 0.001)
+    assert joint_states > 10
