@@ -221,6 +221,14 @@ def write_report(bag_path: str | Path, out_dir: str | Path, hexapod_config: str 
         return _write_report(plt, Bag(bag_path), Path(out_dir), home_frame_origins(hexapod_config))
 
 
+def _save(plt, fig, path: Path, caption: str) -> tuple[Path, str]:
+    """Lay out, write as PNG and close one figure; returns (path, caption) for the HTML page."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path, caption
+
+
 def _write_report(plt, bag: Bag, out: Path, frame_origins: dict) -> ReportResult:
     out.mkdir(parents=True, exist_ok=True)
     data = collect(bag, frame_origins)
@@ -247,11 +255,9 @@ def _write_report(plt, bag: Bag, out: Path, frame_origins: dict) -> ReportResult
         for ax in axes[-1]:
             ax.set_xlabel("time since bag start [s]")
         fig.suptitle(f"Actuators of {ns}: commanded vs measured")
-        fig.tight_layout()
-        path = out / f"actuators_{ns.strip('/').replace('/', '_') or 'root'}.png"
-        fig.savefig(path, dpi=90)
-        plt.close(fig)
-        images.append((path, f"Commanded (leg_cmd) and measured (joint_states) actuator lengths of {ns}."))
+        stem = ns.strip("/").replace("/", "_") or "root"
+        images.append(_save(plt, fig, out / f"actuators_{stem}.png",
+                            f"Commanded (leg_cmd) and measured (joint_states) actuator lengths of {ns}."))
         errors = {j: tracking_errors(data.commanded[ns].get(j, []), data.measured[ns].get(j, [])) for j in joints}
         if any(errors.values()):
             fig, ax = plt.subplots(figsize=(11, 3.5))
@@ -264,11 +270,8 @@ def _write_report(plt, bag: Bag, out: Path, frame_origins: dict) -> ReportResult
             ax.grid(True, alpha=0.3)
             ax.legend(loc="best", fontsize=8, ncol=6)
             ax.set_title(f"Actuator tracking error of {ns}")
-            fig.tight_layout()
-            path = out / f"actuator_error_{ns.strip('/').replace('/', '_') or 'root'}.png"
-            fig.savefig(path, dpi=90)
-            plt.close(fig)
-            images.append((path, f"Measured minus last commanded length of each actuator of {ns}."))
+            images.append(_save(plt, fig, out / f"actuator_error_{stem}.png",
+                                f"Measured minus last commanded length of each actuator of {ns}."))
     if len(namespaces) > MAX_NAMESPACES_PLOTTED:
         notes.append(f"actuator plots drawn for the first {MAX_NAMESPACES_PLOTTED} of {len(namespaces)} namespaces")
     if not namespaces:
@@ -290,11 +293,8 @@ def _write_report(plt, bag: Bag, out: Path, frame_origins: dict) -> ReportResult
             ax.grid(True, alpha=0.3)
             ax.legend(loc="best", fontsize=8)
         fig.suptitle("Pose error: measured pose against the last commanded pose")
-        fig.tight_layout()
-        path = out / "pose_error.png"
-        fig.savefig(path, dpi=90)
-        plt.close(fig)
-        images.append((path, "Distance and rotation angle between the estimated pose and the last pose command."))
+        images.append(_save(plt, fig, out / "pose_error.png",
+                            "Distance and rotation angle between the estimated pose and the last pose command."))
     else:
         notes.append("no pose_cmd with pose in the same namespace: no pose error plot")
 
@@ -310,11 +310,7 @@ def _write_report(plt, bag: Bag, out: Path, frame_origins: dict) -> ReportResult
             ax.grid(True, alpha=0.3)
         axes.flat[-1].set_xlabel("time since bag start [s]")
         fig.suptitle("Surface RMS and efficiency")
-        fig.tight_layout()
-        path = out / "surface.png"
-        fig.savefig(path, dpi=90)
-        plt.close(fig)
-        images.append((path, "Surface figures over time, as published by the surface manager."))
+        images.append(_save(plt, fig, out / "surface.png", "Surface figures over time, as published by the surface manager."))
     else:
         notes.append("no surface RMS / efficiency values in this bag: no surface plot")
 
@@ -338,11 +334,8 @@ def _write_report(plt, bag: Bag, out: Path, frame_origins: dict) -> ReportResult
     ax.set_xlabel("time since bag start [s]")
     ax.set_title("Faults and warnings")
     ax.grid(True, axis="x", alpha=0.3)
-    fig.tight_layout()
-    path = out / "faults.png"
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    images.append((path, f"{len(data.faults)} fault/warning event(s) from status topics and /diagnostics."))
+    images.append(_save(plt, fig, out / "faults.png",
+                        f"{len(data.faults)} fault/warning event(s) from status topics and /diagnostics."))
 
     for topic, reason in sorted(data.undecodable.items()):
         notes.append(f"{topic}: not decoded ({reason})")
