@@ -3,13 +3,14 @@ always stopped by their pid, pass or fail."""
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
+
+from hexapod_ros.child_process import stop_process
 
 # Before anything imports rclpy: DDS discovery on loopback only, and a domain of this run's own
 # (the pid spreads parallel runs over domains 10..99 so that they do not cross-talk).
@@ -52,17 +53,7 @@ class Processes:
     @staticmethod
     def stop(proc: subprocess.Popen, timeout: float = 10.0) -> None:
         """SIGINT, then SIGTERM, then SIGKILL, to this pid only."""
-        if proc.poll() is None:
-            for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
-                try:
-                    proc.send_signal(sig)
-                except ProcessLookupError:
-                    break
-                try:
-                    proc.wait(wait)
-                    break
-                except subprocess.TimeoutExpired:
-                    continue
+        stop_process(proc, timeout)
         for stream in (proc.stdout, proc.stderr, proc.stdin):
             if stream is not None:
                 try:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
 import tempfile
@@ -19,6 +18,7 @@ from pathlib import Path
 
 import yaml
 
+from hexapod_ros.child_process import stop_process
 from hexapod_ros.config_loading import default_config_path
 
 
@@ -26,19 +26,6 @@ from hexapod_ros.config_loading import default_config_path
 RECORD_ALL = r"^/surface/|^/diagnostics$"
 #: The surface's inputs and aggregate outputs only (a few topics instead of 3 per master).
 RECORD_AGGREGATE = r"^/surface/(elevation|zernike_cmd|panel_targets|panel_errors|surface_state|surface_summary|sector\d+/bus_load)$|^/diagnostics$"
-
-
-def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> None:
-    """SIGINT, then SIGTERM, then SIGKILL, to this one pid."""
-    for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
-        if proc.poll() is not None:
-            return
-        try:
-            proc.send_signal(sig)
-            proc.wait(wait)
-            return
-        except (subprocess.TimeoutExpired, ProcessLookupError):
-            continue
 
 
 class _RecorderWatch:
@@ -240,7 +227,7 @@ def run_sweep(elevations, groups: int = 2, diameter: float = 0.0, control_rate: 
         return result
     finally:
         for proc in reversed(children):
-            _stop(proc)
+            stop_process(proc)
         if context.ok():
             rclpy.shutdown(context=context)
         tmp.cleanup()

@@ -6,13 +6,13 @@ from __future__ import annotations
 import json
 import os
 import select
-import signal
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+from hexapod_ros.child_process import stop_process
 from hexapod_ros.sim.server import send_control
 
 
@@ -117,16 +117,7 @@ class SimDriverProcess:
         proc = self.proc
         if proc is None:
             return None
-        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
-            if proc.poll() is not None:
-                break
-            try:
-                proc.send_signal(sig)
-                proc.wait(timeout if sig == signal.SIGINT else 3.0)
-            except ProcessLookupError:
-                break
-            except subprocess.TimeoutExpired:
-                continue
+        stop_process(proc, timeout)
         if proc.stdout is not None:
             proc.stdout.close()
         self._stderr_file.close()
