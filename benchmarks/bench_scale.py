@@ -48,7 +48,7 @@ def manager_figures(diameter: float, repeats: int) -> dict:
     out = bench(diameter, repeats)
     cfg = SurfaceConfig.from_yaml()
     model = SurfaceModel.from_config(cfg, layout=generate_layout(replace(cfg.layout, diameter=diameter)))
-    m = SurfaceManager(model, cfg.manager, start_time=0.0)
+    m = SurfaceManager(model, cfg.manager)
     m.set_elevation(45.0)
     for k in range(model.n_masters):
         m.on_pose(k, model.hexapod.home_pose, 0.0)

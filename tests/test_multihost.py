@@ -164,11 +164,6 @@ def network():
         {n: c["tx_packets"] for n, c in before.items() if n in after}, (before, after)
 
 
-# Known open defect, reported rather than hidden: in about half the runs on this 2-core machine
-# the cut host's masters come back faulted ("no joint_states from the driver for 6 s") instead
-# of being re-integrated; reach, the cut, `lost` within 2 s and the re-fit hold in every run.
-@pytest.mark.xfail(strict=False, reason="intermittent: after a restore the cut host's masters may come back "
-                   "faulted (no joint_states from the driver) instead of re-integrated")
 def test_the_surface_over_hosts_survives_a_cut_and_a_killed_host(network, processes, tmp_path):
     from hexapod_ros.nodes.surface_manager_node import build_model
     from hexapod_ros.surface.deployment import simulated

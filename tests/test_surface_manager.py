@@ -103,6 +103,11 @@ def _start(rclpy_context, surface_config, behaviours):
     executor = SingleThreadedExecutor(context=rclpy_context)
     for node in [manager, probe, *masters]:
         executor.add_node(node)
+    # the manager commands only masters it has heard from: begin once it heard from every one
+    # that speaks
+    silent = [k for k, b in enumerate(behaviours) if b == "silent"]
+    assert wait_for(lambda: probe.summaries and probe.summaries[-1]["lost_masters"] == silent, 20.0,
+                    spin=_spin(executor)), probe.summaries[-1:]
     return manager, masters, probe, executor
 
 
@@ -120,11 +125,12 @@ def _call(probe, executor, name):
 
 
 def _send_elevation(probe, executor, masters, degrees):
-    # until the manager is matched with the probe, a message may be lost: re-send until commanded
+    # until the manager is matched with the probe, a message may be lost: re-send until commanded.
+    # A master that never reported or reports a fault is not commanded (surface/manager.py)
     before = [len(m.commands) for m in masters]
 
     def commanded():
-        return all(len(m.commands) > b for m, b in zip(masters, before) if m.behaviour != "silent")
+        return all(len(m.commands) > b for m, b in zip(masters, before) if m.behaviour not in ("silent", "fault"))
 
     for _ in range(50):
         probe.elevation.publish(Float64(data=float(degrees)))
@@ -148,16 +154,22 @@ def test_every_master_gets_its_fitted_pose_and_reaches_it(rclpy_context, surface
         _send_elevation(probe, executor, masters, 80.0)
         d = ref.deformation(80.0)
         expected = ref.fit(d)
-        for k, m in enumerate(masters):
-            assert m.frames[-1] == "hexapod_base"
-            assert m.commands[-1] == pytest.approx(expected.master_poses[k], abs=1e-9)
-        assert wait_for(lambda: probe.summaries and probe.summaries[-1]["counts"]["reached"] == 7, 10.0, spin=_spin(executor))
+        # a master heard from after the first fit is held at home in it; the re-fit once every
+        # master has reported gives each its pose of the full fit
+        assert wait_for(lambda: all(np.allclose(m.commands[-1], expected.master_poses[k], atol=1e-9)
+                                    for k, m in enumerate(masters)), 10.0, spin=_spin(executor))
+        assert all(m.frames[-1] == "hexapod_base" for m in masters)
+        assert wait_for(lambda: probe.summaries[-1]["counts"]["reached"] == 7
+                        and probe.summaries[-1]["rms"] == pytest.approx(expected.rms, rel=1e-6, abs=1e-12), 10.0,
+                        spin=_spin(executor)), probe.summaries[-1]
         s = probe.summaries[-1]
-        assert s["rms"] == pytest.approx(expected.rms, rel=1e-6, abs=1e-12)
         assert s["rms"] < 0.1 * ref.rms(d)  # the uncorrected surface
         assert s["efficiency"] == pytest.approx(np.exp(-(4 * np.pi * s["rms"] / ref.ruze.wavelength) ** 2))
         assert s["faulted_masters"] == [] and s["affected_slaves"] == []
-        assert wait_for(lambda: probe.states, 5.0, spin=_spin(executor))
+        # the state table once it is published after the summary above (earlier ones, while the
+        # masters were moving, are in the history)
+        count = len(probe.states)
+        assert wait_for(lambda: len(probe.states) > count, 5.0, spin=_spin(executor))
         state = probe.states[-1]
         assert [d.size for d in state.layout.dim] == [13, 8]
         table = np.array(state.data).reshape(13, 8)
@@ -176,29 +188,30 @@ def test_faulted_silent_and_rejecting_masters_degrade_the_state_and_nothing_else
     try:
         _send_elevation(probe, executor, masters, 80.0)
         healthy = [k for k, b in enumerate(behaviours) if b == "echo"]
+        bad = sorted([faulted, silent, rejecting])
+        # the healthy masters are re-fitted around the unavailable ones (held at home, where
+        # they were last seen: they never reported a pose) and reach their new poses
+        d = ref.deformation(80.0)
+        refit = ref.fit(d, fixed={k: np.zeros(6) for k in bad})
 
         def settled():
             if not probe.summaries:
                 return False
             s = probe.summaries[-1]
+            # the master that rejects does so after its first command: the re-fit around it follows
             return (s["faulted_masters"] == [faulted] and s["lost_masters"] == [silent]
-                    and s["rejected_masters"] == [rejecting] and s["counts"]["reached"] == len(healthy))
+                    and s["rejected_masters"] == [rejecting] and s["counts"]["reached"] == len(healthy)
+                    and all(masters[k].commands and np.allclose(masters[k].commands[-1], refit.master_poses[k],
+                                                                atol=1e-9) for k in healthy))
 
         assert wait_for(settled, 20.0, spin=_spin(executor))
         s = probe.summaries[-1]
-        bad = sorted([faulted, silent, rejecting])
         # the slaves resting on any of them, from the layout's own support lists
         expected_slaves = [i for i, sl in enumerate(ref.layout.slaves) if set(sl.masters) & set(bad)]
         assert s["affected_slaves"] == expected_slaves
         flagged = {ref.layout.masters[k].panel for k in bad} | {ref.layout.slaves[i].panel for i in expected_slaves}
         assert set(s["flagged_panels"]) == flagged
         assert "stall" in s["reasons"][str(faulted)] and "limits" in s["reasons"][str(rejecting)]
-        # the healthy masters were re-fitted around the unavailable ones (held at home, where
-        # they were last seen: they never reported a pose) and reached their new poses
-        d = ref.deformation(80.0)
-        refit = ref.fit(d, fixed={k: np.zeros(6) for k in bad})
-        for k in healthy:
-            assert masters[k].commands[-1] == pytest.approx(refit.master_poses[k], abs=1e-9)
         assert s["rms"] == pytest.approx(refit.rms, rel=1e-6)  # what is really there
         assert s["rms"] > ref.fit(d).rms  # worse than with every master working
         assert wait_for(lambda: any(len(a.status) == 8 for a in probe.diagnostics[-3:]), 5.0, spin=_spin(executor))

@@ -13,10 +13,29 @@ MODEL = SurfaceModel.from_config(layout=generate_layout(LayoutConfig(diameter=6.
 CFG = ManagerConfig(status_timeout=2.0, resend_period=1.0)
 
 
-def _manager():
-    m = SurfaceManager(MODEL, CFG, start_time=0.0)
+def _manager(heard_at: float | None = 0.0):
+    """A manager at 70 deg; every master has reported itself idle at `heard_at` (None: not yet)."""
+    m = SurfaceManager(MODEL, CFG)
     m.set_elevation(70.0)
+    if heard_at is not None:
+        for k in range(MODEL.n_masters):
+            m.on_status(k, "idle", "", heard_at)
     return m
+
+
+def test_a_master_not_heard_from_is_lost_and_not_commanded_until_it_reports():
+    """Nothing is assumed of a master before it reports: not reached, not commanded (a command
+    to a master whose driver may not even run would be reported as accepted by nobody)."""
+    m = _manager(heard_at=None)
+    assert m.states(0.0) == [LOST] * MODEL.n_masters
+    assert m.state(0.0).reasons == ["not heard from yet"] * MODEL.n_masters
+    assert m.update(0.0) == {}
+    for k in range(MODEL.n_masters):
+        m.on_status(k, "idle", "", 0.1)
+    assert m.needs_refit(0.1)
+    cmds = m.update(0.1)
+    assert sorted(cmds) == list(range(MODEL.n_masters))
+    assert m.states(0.2) == [MOVING] * MODEL.n_masters  # commanded, no pose yet
 
 
 def test_states_from_reports_and_timeouts():
@@ -33,7 +52,7 @@ def test_states_from_reports_and_timeouts():
         m.on_status(k, "idle", "", 0.5)
     states = m.states(1.0)
     assert states[:4] == [REACHED, MOVING, FAULTED, REJECTED]
-    assert states[6] == MOVING  # never reported yet, not yet timed out
+    assert states[6] == MOVING  # no pose yet, its status within the timeout
     assert m.states(2.6)[6] == LOST and m.states(2.6)[0] == LOST  # 2 s without anything
 
 
@@ -83,8 +102,10 @@ def test_a_master_cut_off_is_lost_within_the_default_bound_and_rejoins_on_its_ne
     cut makes it available again and the next update commands it."""
     cfg = ManagerConfig()
     assert cfg.status_timeout + 0.5 <= 2.0  # lost within 2 s of the cut, with 0.5 s between reports
-    m = SurfaceManager(MODEL, cfg, start_time=0.0)
+    m = SurfaceManager(MODEL, cfg)
     m.set_elevation(70.0)
+    for k in range(MODEL.n_masters):
+        m.on_status(k, "idle", "", 0.0)
     cmds = m.update(0.0)
     for t in np.arange(0.0, 3.01, 0.5):  # every master reports at rest, twice a second
         for k in range(MODEL.n_masters):

@@ -244,6 +244,13 @@ def run_host(deployment_file: str, host: str, record: str | None = None, log=pri
     # DDS stays on loopback unless the host's environment says otherwise (SUBNET, static peers)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    # Publications leave through Fast DDS's own thread, not the caller's: with the default
+    # synchronous mode a publish to a host whose link is down blocks in the kernel (its datagrams
+    # wait for an ARP answer that never comes, and the socket's send buffer fills) for seconds,
+    # and a sector's control step and its drivers' measurements stall with it (measured: 1.4 s in
+    # a status publish, 6 s in a joint_states publish, masters faulted after the link returned).
+    # Asynchronous publication keeps the control path of every host independent of the network.
+    env.setdefault("RMW_FASTRTPS_PUBLICATION_MODE", "ASYNCHRONOUS")
     processes = HostProcesses(deployment, host, Path(deployment_file), env=env)
     processes.log_dir = Path(log_dir) if log_dir else None
     code = 0

@@ -399,13 +399,13 @@ class DriverNode(LifecycleNode):
             else:  # the names stay: only the stamp and the positions change (message building is costly)
                 h.joint_msg.header.stamp = msg_time
                 h.joint_msg.position = [float(v) for v in lengths]
-            h.joint_pub.publish(h.joint_msg)
             consumer = local_link.consumer_of(local_link.JOINT_STATES, self.context, h.namespace)
         if consumer is not None:  # its pose-command node runs in this process (nodes/local_link.py)
             consumer.deliver(h.joint_msg)
         with self._publish_lock:
             if h.joint_pub is None:
                 return
+            h.joint_pub.publish(h.joint_msg)  # for every other subscriber, after the local hand
             if self.config.publish_step_states:
                 msg = Int32MultiArray()
                 msg.layout.dim = [MultiArrayDimension(label="v1 v2 v3 h1 h2 h3", size=6, stride=6)]

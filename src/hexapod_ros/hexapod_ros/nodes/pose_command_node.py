@@ -235,10 +235,11 @@ class PoseCommandNode(Node):
         lengths = h.commander.tick(now, driver_node.delivered_until() if driver_node is not None else None)
         if lengths is not None:
             msg = lengths_to_joint_state(lengths, self.get_clock().now().to_msg())
-            h.leg_pub.publish(msg)  # for every observer (and the driver, when it runs elsewhere)
             driver = local_link.consumer_of(local_link.LEG_CMD, self.context, h.namespace)
-            if driver is not None:  # the driver of this hexapod runs in this process
-                driver.deliver(msg)
+            if driver is not None:  # the driver of this hexapod runs in this process: in hand
+                driver.deliver(msg)  # first, so that a slow publish cannot age the command
+            h.leg_pub.publish(msg)  # for every observer (and the driver, when it runs elsewhere)
+            if driver is not None:
                 if drivers is None:
                     self._flush_drivers({id(driver): driver})
                 else:

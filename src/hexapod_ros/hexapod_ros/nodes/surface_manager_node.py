@@ -90,7 +90,7 @@ class SurfaceManagerNode(Node):
         else:
             cfg = SurfaceConfig.from_yaml(surface_path or None)
         self.model = model
-        self.core = SurfaceManager(model, cfg.manager, start_time=time.monotonic())
+        self.core = SurfaceManager(model, cfg.manager)
         self.frame_id = cfg.manager.frame_id
         ns = self.get_namespace()
         self._ns = ns

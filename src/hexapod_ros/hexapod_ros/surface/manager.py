@@ -9,7 +9,8 @@ their arrival times on the caller's clock [s]). From those it classifies every m
   rejected  its last status says the command was refused
   faulted   its status says fault
   lost      neither pose nor status for `status_timeout` (its host cut off or dead, or a
-            process that stopped); back when either arrives again
+            process that stopped), or none yet: a master not heard from is not assumed to be
+            anywhere or able to move; back (or there for the first time) when either arrives
 
 and evaluates the surface from the reported poses (a master that never reported counts at home,
 a faulted or lost one at its last reported pose), so the RMS accounts for what is really there.
@@ -77,6 +78,8 @@ class MasterTrack:
     reason = property(lambda self: self._t.reason[self._k])
     status_time = property(lambda self: _time(self._t.status_time[self._k]))
     reported_target = property(lambda self: _optional(self._t.reported_target[self._k]))
+    heard_from = property(lambda self: not (np.isnan(self._t.pose_time[self._k])
+                                            and np.isnan(self._t.status_time[self._k])))
 
     @property
     def command(self) -> np.ndarray | None:
@@ -137,14 +140,13 @@ class SurfaceState:
 class SurfaceManager:
     """See the module text. `now` arguments are seconds on any monotonic clock."""
 
-    def __init__(self, model: SurfaceModel, config: ManagerConfig | None = None, start_time: float = 0.0):
+    def __init__(self, model: SurfaceModel, config: ManagerConfig | None = None):
         self.model = model
         self.config = config or ManagerConfig()
         self.n_masters = model.n_masters
         self.home = model.hexapod.home_pose.copy()
         self.table = TrackTable(self.n_masters)
         self.tracks = [MasterTrack(self.table, k) for k in range(self.n_masters)]
-        self.start_time = start_time
         self.mode = ACTIVE
         self.elevation_deg: float | None = None
         self.zernike: dict[int, float] = {}
@@ -229,7 +231,7 @@ class SurfaceManager:
         """Every master's state (module text), at once."""
         t = self.table
         last = np.fmax(t.pose_time, t.status_time)
-        last = np.where(np.isnan(last), self.start_time, last)
+        never = np.isnan(last)
         code = t.status_code
         has_command = ~np.isnan(t.command[:, 0])
         within = has_command & ~np.isnan(t.pose[:, 0]) & self._within(t.pose, t.command)
@@ -240,7 +242,7 @@ class SurfaceManager:
         state[code == _CODE[PoseStatus.REJECTED]] = REJECTED
         # it cannot move (its driver is faulted, stopped, disabled or not homed)
         state[np.isin(code, (_CODE[PoseStatus.FAULT], _CODE[PoseStatus.UNAVAILABLE]))] = FAULTED
-        state[now - last > self.config.status_timeout] = LOST
+        state[never | (now - np.where(never, now, last) > self.config.status_timeout)] = LOST
         return state.tolist()
 
     def unavailable(self, now: float) -> frozenset[int]:
@@ -314,7 +316,8 @@ class SurfaceManager:
         reasons = [t.reason if s in UNAVAILABLE else "" for t, s in zip(self.tracks, states)]
         for k, s in enumerate(states):
             if s == LOST and not reasons[k]:
-                reasons[k] = f"no pose or status for more than {self.config.status_timeout:g} s"
+                reasons[k] = (f"no pose or status for more than {self.config.status_timeout:g} s"
+                              if self.tracks[k].heard_from else "not heard from yet")
         return SurfaceState(
             time=now, mode=self.mode, master_states=states, reasons=reasons,
             panel_errors=to_rigid(actual), panel_rms=model.panel_rms(actual), flagged=flagged,
