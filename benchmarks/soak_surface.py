@@ -76,16 +76,39 @@ class MemoryMeter:
         return rows
 
 
-def _bag_counts(bag: Path) -> dict:
+def _bag_check(bag: Path, start: float, end: float) -> dict:
+    """The bag read back by the `mcap` library message by message: messages per topic, what
+    rosbag2's metadata.yaml says it holds (the recorder's own count), and the gaps in each
+    master's joint_states between `start` and `end` (wall clock [s]): a driver publishes them at
+    every status round, so a gap of several rounds in the recording is a message lost (or a
+    driver that stalled), either way what the soak must show does not happen."""
+    import yaml
     from mcap.reader import make_reader
 
     counts: dict[str, int] = {}
+    last: dict[str, float] = {}
+    worst: dict[str, float] = {}
     for path in sorted(bag.glob("*.mcap")):
         with open(path, "rb") as stream:
-            summary = make_reader(stream).get_summary()
-            for cid, channel in summary.channels.items():
-                counts[channel.topic] = counts.get(channel.topic, 0) + summary.statistics.channel_message_counts.get(cid, 0)
-    return counts
+            for _, channel, message in make_reader(stream).iter_messages(log_time_order=False):
+                topic = channel.topic
+                counts[topic] = counts.get(topic, 0) + 1
+                t = message.log_time / 1e9
+                if topic.endswith("/joint_states") and start <= t <= end:
+                    if topic in last:
+                        worst[topic] = max(worst.get(topic, 0.0), t - last[topic])
+                    last[topic] = t
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    listed = {e["topic_metadata"]["name"]: e["message_count"] for e in meta["topics_with_message_count"]}
+    gaps = sorted(worst.values())
+    return {"readable": True, "messages": sum(counts.values()), "topics": len(counts),
+            "metadata_message_count": meta["message_count"],
+            "metadata_matches_files": listed == {k: v for k, v in counts.items() if k in listed} and
+            meta["message_count"] == sum(counts.values()),
+            "elevation_messages": counts.get("/surface/elevation", 0),
+            "joint_states_topics": len(worst),
+            "joint_states_gap_max_s": gaps[-1] if gaps else None,
+            "joint_states_gap_p99_s": gaps[int(0.99 * (len(gaps) - 1))] if gaps else None}
 
 
 def main() -> int:
@@ -136,7 +159,7 @@ def main() -> int:
             session.wait_for_recorder(RECORD_ALL, 300)
         meter.thread.start()
         session.m.measuring = True
-        t0 = time.monotonic()
+        t0, wall0 = time.monotonic(), time.time()
         end = t0 + 60.0 * args.minutes
         el, direction, next_fault, k_fault = 15.0, 1.0, t0 + args.fault_every, 7
         pending = None  # (master, injected at) of a fault under way
@@ -153,7 +176,8 @@ def main() -> int:
             if not 15.0 <= el <= 90.0:
                 direction = -direction
                 el += 2 * direction * args.step
-            row = session.elevation(el, args.settle_timeout)
+            row = session.elevation(el, args.settle_timeout,
+                                    frozenset() if pending is None else frozenset({pending[0]}))
             result["cycles"].append(round(row["cycle_s"], 3))
             if not row["all_reached"] and pending is None:
                 log(f"{el:.1f} deg: not all reached: {row['not_reached']}")
@@ -177,6 +201,7 @@ def main() -> int:
                                              "all_reached_after": again["all_reached"]})
                     pending, next_fault = None, time.monotonic() + args.fault_every
         result["duration_s"] = time.monotonic() - t0
+        wall1 = time.time()
         result.update(session.totals())
         meter.stop.set()
         meter.thread.join(timeout=15)
@@ -191,9 +216,7 @@ def main() -> int:
             stop_process(recorder, timeout=60.0)
     if args.record:
         try:
-            counts = _bag_counts(bag)
-            result["bag"] = {"readable": True, "messages": sum(counts.values()), "topics": len(counts),
-                             "elevation_messages": counts.get("/surface/elevation", 0)}
+            result["bag"] = _bag_check(bag, wall0, wall1)
         except Exception as exc:  # noqa: BLE001 - a damaged bag is a result, not a crash
             result["bag"] = {"readable": False, "error": f"{type(exc).__name__}: {exc}"}
     work.cleanup()

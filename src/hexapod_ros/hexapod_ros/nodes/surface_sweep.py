@@ -21,7 +21,7 @@ from hexapod_msgs_py.qos import COMMAND_QOS, STATUS_QOS
 from hexapod_ros.nodes.spinning import make_executor, stop_nodes
 from hexapod_ros.nodes.surface_manager_node import SurfaceManagerNode
 from hexapod_ros.nodes.surface_markers_node import SurfaceMarkersNode
-from hexapod_ros.surface.manager import REACHED
+from hexapod_ros.surface.manager import FAULTED, REACHED
 
 #: Everything of the surface (every master's topics too) and /diagnostics.
 RECORD_ALL = r"^/surface/|^/diagnostics$"
@@ -144,8 +144,10 @@ class SweepSession:
             self.executor.spin_once(timeout_sec=0.02)
             self.check()
 
-    def all_reached(self) -> bool:
-        return all(s == REACHED for s in self.core.states(time.monotonic()))
+    def all_reached(self, excused: frozenset[int] = frozenset()) -> bool:
+        """Every master reached its pose; those in `excused` may be faulted instead."""
+        return all(s == REACHED or (k in excused and s == FAULTED)
+                   for k, s in enumerate(self.core.states(time.monotonic())))
 
     def wait_for_masters(self, timeout: float) -> float:
         """Until every master has reported and subscribes the manager's commands (RuntimeError
@@ -176,8 +178,9 @@ class SweepSession:
         out["recorded_topics"] = watch.recorded
         return out
 
-    def elevation(self, el: float, settle_timeout: float) -> dict:
-        """Command elevation `el` [deg] and wait until every master reached its pose."""
+    def elevation(self, el: float, settle_timeout: float, excused: frozenset[int] = frozenset()) -> dict:
+        """Command elevation `el` [deg] and wait until every master reached its pose (those in
+        `excused`, a fault injected on purpose, may be faulted instead)."""
         model = self.model
         d = model.deformation(float(el))
         expected = model.fit(d)
@@ -190,7 +193,7 @@ class SweepSession:
             self.spin_until(lambda: self.core.elevation_deg == float(el), 0.5)
             sent = self.core.elevation_deg == float(el)
         t_commanded = time.monotonic()
-        ok = self.spin_until(self.all_reached, settle_timeout)
+        ok = self.spin_until(lambda: self.all_reached(excused), settle_timeout)
         t_done = time.monotonic()
         state = self.core.state(t_done)
         pending = [k for k, s in enumerate(state.master_states) if s != REACHED]
