@@ -160,6 +160,7 @@ def e2e_case(diameter: float, sectors: int, rate: float, elevations, settle_time
         "simulators": r["simulators"], "control_rate_hz": rate, "control_period_s": 1.0 / rate,
         "startup_s": r["startup_s"], "cycle_s": [row["cycle_s"] for row in r["rows"]],
         "all_reached": all(row["all_reached"] for row in r["rows"]),
+        "not_reached": [row["not_reached"] for row in r["rows"] if not row["all_reached"]][:3],
         "rms_after_um": [row["rms_after"] * 1e6 for row in r["rows"]],
         "control_steps": r["control_steps"], "late_steps": r["late_steps"],
         "step_time_max_s": r["step_time_max_s"], "step_time_p99_max_s": r["step_time_p99_max_s"],

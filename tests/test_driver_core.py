@@ -214,6 +214,20 @@ def test_a_controller_that_echoes_the_previous_command_of_a_stream_is_not_faulte
     assert core.mode[0] == DriverState.READY, core.fault_reasons
 
 
+def test_an_axis_never_heard_from_is_judged_from_the_activation():
+    """At a low status rate (2 Hz: a status every 0.5 s) the first look after activation may
+    come before the first status: that is not silence yet, only `watchdog_timeout` after it is."""
+    core = make_core(watchdog_timeout=5.0, heartbeat_timeout=10.0)
+    core.opened(0.0)
+    feed_heartbeat(core, 0.0)
+    core.activate(1.0)
+    assert len(core.tick(1.1)) == 0 and core.mode[0] == DriverState.READY
+    assert len(core.tick(5.9)) == 0 and core.mode[0] == DriverState.READY
+    feed_heartbeat(core, 6.0)
+    core.tick(6.1)
+    assert core.mode[0] == DriverState.FAULT and any("watchdog" in r for r in core.fault_reasons[0])
+
+
 def test_watchdog_trips_latches_and_recover_holds_position():
     core = ready_core(watchdog_timeout=0.3, heartbeat_timeout=10.0)
     core.command_lengths(0, HOME + 1e-4, 0.0, 0.02)

@@ -199,11 +199,19 @@ def test_a_driver_that_does_not_execute_motion_abandons_the_move_and_refuses_com
         c.command(HOME, 0.2)
 
 
-def test_no_command_before_the_first_measurement():
+def test_no_command_before_the_first_measurement_and_the_state_says_so_beforehand():
+    """A driver that executes but no measured pose yet: UNAVAILABLE with that reason (a command
+    could only be refused, and a surface manager must not take it for idle); the first pose
+    estimate makes it IDLE."""
     c = PoseCommander(HX, CFG)
     c.driver_changed("ready", True, "", False)
+    assert c.state == PoseStatus.UNAVAILABLE and "no measured pose yet" in c.reason
     with pytest.raises(CommandRejected, match="no measured pose yet"):
         c.command(HOME, 0.0)
+    c.measured(HX.inverse(HOME), 0.1)
+    c.accept_estimate(HOME)
+    assert c.state == PoseStatus.IDLE
+    c.command(HOME, 0.2)
 
 
 def test_stop_halts_the_stream_at_once():

@@ -118,6 +118,7 @@ class BusDriverCore:
         self.clear_seq = np.zeros(n, dtype=np.int64)
         # per hexapod
         self.mode = [DriverState.INACTIVE] * n  # stored state; NOT_HOMED is derived (see state_of)
+        self.watch_since = -math.inf  # [s] the watchdog's start for an axis never heard from
         self.enabled = [True] * n
         self.estop_expected = [False] * n  # we sent the e-stop, so FaultEStop in statuses is ours
         self.fault_reasons: list[list[str]] = [[] for _ in range(n)]
@@ -350,6 +351,7 @@ class BusDriverCore:
 
     def link_restored(self, now: float) -> None:
         self.link_up = True
+        self.watch_since = now
         self.stats.reconnects += 1
         self._note(WARN, "bus link restored; ~/recover required before moving")
 
@@ -376,7 +378,10 @@ class BusDriverCore:
             return FrameArray.empty()
         cfg = self.config
         live = active[:, None]
-        stale = live & (np.isnan(self.status_time) | (seen - np.nan_to_num(self.status_time) > cfg.watchdog_timeout))
+        # an axis never heard from is judged from the activation (or the link's return): at a
+        # low status rate its first status may come after the first look
+        stale = live & (seen - np.where(np.isnan(self.status_time), self.watch_since, self.status_time)
+                        > cfg.watchdog_timeout)
         silent = live & (np.isnan(self.heartbeat_time)
                          | (seen - np.nan_to_num(self.heartbeat_time) > cfg.heartbeat_timeout))
         # an axis that acknowledged none of the commands sent to it for ack_timeout x max_retries
@@ -484,6 +489,7 @@ class BusDriverCore:
         """Lifecycle activate: every hexapod holds where it stands. A fault latched or a stop
         sent while inactive still holds (FAULT / STOPPED) until recover."""
         out = []
+        self.watch_since = now
         for i in range(self.n):
             if self.fault_reasons[i]:
                 self.mode[i] = DriverState.FAULT

@@ -41,6 +41,10 @@ class CommandRejected(ValueError):
     """A pose command was refused before anything moved; the message is the reason."""
 
 
+#: why a commander whose driver executes cannot take a command yet (UNAVAILABLE until the
+#: first pose estimate: a move is planned from where the actuators are)
+NO_MEASURED_POSE = "no measured pose yet (no joint_states from the driver)"
+
 @dataclass(frozen=True)
 class PoseCommandConfig:
     """config/pose_command.yaml (SI units)."""
@@ -154,7 +158,10 @@ class PoseCommander:
             elif self.state != PoseStatus.FAULT:
                 self._set(PoseStatus.UNAVAILABLE, refusal)
         elif self.state == PoseStatus.UNAVAILABLE:
-            self._set(PoseStatus.IDLE)  # executes again: nothing moves until a new command
+            if self.estimate is None:  # a command now could only be refused: say so before one comes
+                self._set(PoseStatus.UNAVAILABLE, NO_MEASURED_POSE)
+            else:
+                self._set(PoseStatus.IDLE)  # executes again: nothing moves until a new command
         return (self.state, self.reason) != before
 
     def _abandon(self) -> None:
@@ -178,7 +185,7 @@ class PoseCommander:
             raise CommandRejected("target outside the workspace: " + "; ".join(v.describe() for v in violations))
         start = self.start_pose(now)
         if start is None:
-            raise CommandRejected("no measured pose yet (no joint_states from the driver)")
+            raise CommandRejected(NO_MEASURED_POSE)
         move = plan_straight_move(start, target, self.config.motion_limits)
         times, poses = move.samples(self.config.control_period)
         margins = self.hexapod.limit_margins(poses)
@@ -309,6 +316,8 @@ class PoseCommander:
         """The forward kinematics of the last measured lengths (solved by the caller, batched
         over many hexapods): the pose new moves start from."""
         self.estimate = np.asarray(pose, dtype=float)
+        if self.state == PoseStatus.UNAVAILABLE and self.reason == NO_MEASURED_POSE and self.driver_executes:
+            self._set(PoseStatus.IDLE)  # the first measured pose: commands can be planned now
         return self.estimate
 
     def estimate_now(self) -> np.ndarray | None:

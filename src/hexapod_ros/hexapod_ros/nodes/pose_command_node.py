@@ -119,9 +119,6 @@ class PoseCommandNode(Node):
         self.ticks = 0
         self._next_tick = None
         self._window: list[float] = []
-        # local drivers handed the first sample of a new move, flushed as one batch (_flush_soon)
-        self._pending_drivers: dict = {}
-        self._flush_task = False
         if stats_period > 0:
             self._stats_pub = self.create_publisher(String, "~/stats", STATUS_QOS)
             self.create_timer(stats_period, self._publish_stats)
@@ -192,8 +189,12 @@ class PoseCommandNode(Node):
         self._log(INFO, "moving", f"{h.namespace}: moving to {describe_pose(target)} in {move.duration:.3f} s")
         h.target_pub.publish(pose_to_stamped(target[:3], rpy_to_quaternion(target[3:]), self._frames.base,
                                              self.get_clock().now().to_msg()))
-        self._stream(h, now, self._pending_drivers)  # the first sample now, not at the next tick
-        self._flush_soon()
+        if len(self.hexapods) == 1:  # the first sample now, not at the next control step
+            self._stream(h, now)
+        # Many hexapods (a sector): the next control step streams it with every other one's.
+        # The manager commands a whole sector at once; 81 first samples sent one by one cost 81
+        # core calls and bus writes, a fifth of a sector's executor thread at 10 Hz (profiled),
+        # for a start at most one period earlier
         self._publish_status(h, force=True)
 
     def _on_joint_states(self, h: _Hexapod, msg: JointState) -> None:
@@ -230,25 +231,6 @@ class PoseCommandNode(Node):
             if driver.flush is not None:
                 driver.flush()
 
-    def _flush_soon(self) -> None:
-        """Flush the drivers handed a move's first sample once the callbacks ready now have run:
-        the manager commands a whole sector at once, and 81 pose_cmds flushed one by one cost 81
-        bus writes and core calls (a fifth of a sector's executor thread at 10 Hz, profiled);
-        taken together they are one batch per bus. Alone, a pose_cmd is flushed by the task that
-        runs right after its callback."""
-        if self._flush_task:
-            return
-        if self.executor is None:  # not spun by an executor (a bare unit test): at once
-            self._flush_pending()
-            return
-        self._flush_task = True
-        self.executor.create_task(self._flush_pending)
-
-    def _flush_pending(self) -> None:
-        self._flush_task = False
-        drivers, self._pending_drivers = self._pending_drivers, {}
-        self._flush_drivers(drivers)
-
     def _stream(self, h: _Hexapod, now: float, drivers: dict | None = None) -> None:
         """The leg command of `h` at `now`, if any; a local driver gets it in hand and, with
         `drivers` (one control step of many hexapods), is flushed by the caller (else at once)."""
@@ -277,7 +259,7 @@ class PoseCommandNode(Node):
         self._next_tick = (self._next_tick or t0) + period
         if self._next_tick < t0:  # fell behind: count it once, do not try to catch up
             self._next_tick = t0 + period
-        drivers, self._pending_drivers = self._pending_drivers, {}  # with any first samples not yet sent
+        drivers: dict = {}
         for h in self.hexapods:
             self._stream(h, t0, drivers)
         self._flush_drivers(drivers)
@@ -329,7 +311,11 @@ class PoseCommandNode(Node):
             if not sol.ok[k]:
                 c.last_rejection = f"pose estimate failed: {sol.reasons[k]}"
                 continue
+            before = c.state
             pose = c.accept_estimate(sol.poses[k])
+            if c.state != before:  # the first measured pose made it available
+                self._log(INFO, c.state, f"{h.namespace}: {c.state}")
+                self._publish_status(h, force=True)
             if not c.driver_executes and c.driver_state == DriverState.NOT_HOMED:
                 continue  # counters without a zero: no pose to report
             h.last_pose_time = now
