@@ -184,18 +184,21 @@ class PoseCommandNode(Node):
         except (CommandRejected, HexapodError) as exc:
             c.reject(str(exc))
             self._log(WARN, "rejected", f"{h.namespace}: pose_cmd rejected: {exc}")
-            self._publish_status(h, force=True)
+            if len(self.hexapods) == 1:
+                self._publish_status(h, force=True)
             return
         self._log(INFO, "moving", f"{h.namespace}: moving to {describe_pose(target)} in {move.duration:.3f} s")
         h.target_pub.publish(pose_to_stamped(target[:3], rpy_to_quaternion(target[3:]), self._frames.base,
                                              self.get_clock().now().to_msg()))
-        if len(self.hexapods) == 1:  # the first sample now, not at the next control step
+        if len(self.hexapods) == 1:  # the first sample and the new status now
             self._stream(h, now)
-        # Many hexapods (a sector): the next control step streams it with every other one's.
-        # The manager commands a whole sector at once; 81 first samples sent one by one cost 81
-        # core calls and bus writes, a fifth of a sector's executor thread at 10 Hz (profiled),
-        # for a start at most one period earlier
-        self._publish_status(h, force=True)
+            self._publish_status(h, force=True)
+        # Many hexapods (a sector): the next control step streams the first sample with every
+        # other hexapod's (one batch per bus) and publishes the changed statuses in one
+        # /diagnostics array, at most one period later. The manager commands a whole sector at
+        # once, and 81 pose_cmds each writing its first sample to the bus and publishing its
+        # status and diagnostics cost a fifth of a sector's executor thread at 10 Hz (profiled),
+        # holding its control step back by as much
 
     def _on_joint_states(self, h: _Hexapod, msg: JointState) -> None:
         try:
