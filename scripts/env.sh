@@ -36,6 +36,13 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   echo "$want" > "$stamp"
 fi
 
+# A Ctrl-C while the interpreter itself starts (site-packages' .pth hooks, the ROS wheels'
+# bootstrapper: up to 0.7 s on a loaded machine) is one line and exit 130 for hexapod-ros, not
+# Python's KeyboardInterrupt traceback: a hook that runs before every other one installs the
+# handler hexapod_ros.cli.main takes over once it loads (only for hexapod-ros' own command line)
+site_dir="$("$VENV/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
+cp "$HEXAPOD_ROOT/scripts/00_hexapod_ros_interrupt.pth" "$site_dir/"
+
 # DDS stays on loopback, always; each run gets its own domain unless one is given.
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-$(( ($$ % 100) + 1 ))}"

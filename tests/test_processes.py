@@ -65,6 +65,38 @@ def _sim_dirs(tmp: str) -> list[Path]:
     return list(Path(tmp).glob("hexapod-sim-*"))
 
 
+def test_a_ctrl_c_whose_exception_a_library_swallowed_still_stops_the_program():
+    """Seen here: SIGINT 0.6 s into a bringup (the CLI's start-up, KeyboardInterrupt raised inside
+    an import that caught it) and the bringup went on and waited for a second Ctrl-C. The CLI notes
+    every Ctrl-C; the stop flag installed afterwards takes it as a stop request."""
+    from hexapod_ros.cli import main as cli_main
+    from hexapod_ros.interrupts import ctrl_c_seen, forget_ctrl_c
+    from hexapod_ros.nodes.spinning import StopFlag
+
+    guard = cli_main._CtrlC()
+    guard.install()
+    try:
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            wait_for(lambda: False, 0.5)  # the handler runs here and raises
+        except KeyboardInterrupt:
+            pass  # swallowed, as the library did
+        assert ctrl_c_seen()
+    finally:
+        guard.uninstall(process_is_ending=False)
+    stop = StopFlag().install()
+    try:
+        assert stop.is_set() and stop.signal == signal.SIGINT
+    finally:
+        stop.restore()
+        forget_ctrl_c()
+    stop = StopFlag().install()  # forgotten once the command that saw it ended
+    try:
+        assert not stop.is_set()
+    finally:
+        stop.restore()
+
+
 #: the moments of the Ctrl-C: the stages a bringup goes through, each observed from outside
 STAGES = {
     "at once": lambda proc, tmp: True,

@@ -9,9 +9,12 @@ of stdout going away (`| head`) ends quietly; anything else is a bug of ours, re
 `hexapod-ros <command>: internal error: <type>: <text>` with exit 70 (EX_SOFTWARE). The specific
 checks belong in the subcommands; this only guarantees the form of the failure.
 
-Not covered, because no line of the project runs yet: a Ctrl-C while the interpreter itself
-starts (site-packages' .pth hooks: the ROS wheels' bootstrapper, editable installs; 0.3-0.7 s on
-the loaded development machine, 40 ms with `python -S`) gets Python's own traceback.
+A Ctrl-C while the interpreter itself starts, before this module runs (site-packages' .pth
+hooks: the ROS wheels' bootstrapper, editable installs; 0.3-0.7 s on a loaded machine), is taken
+by `scripts/00_hexapod_ros_interrupt.pth`, which the set-up puts first in the venv's
+site-packages: one line, exit 130. Not covered: the first ~30 ms of the interpreter, before
+site-packages are read, where Python's own handling applies (its traceback, or -SIGINT). A
+Ctrl-C whose KeyboardInterrupt a library swallows is still noted (hexapod_ros/interrupts.py).
 """
 from __future__ import annotations
 
@@ -41,6 +44,7 @@ if __name__ == "__main__" or os.path.basename(sys.argv[0] if sys.argv else "") =
 import argparse  # noqa: E402  (after the handler: these imports are part of the start-up)
 
 import hexapod_ros  # noqa: E402
+from hexapod_ros.interrupts import forget_ctrl_c, note_ctrl_c  # noqa: E402
 
 #: [characters] longest exception text of an internal-error line
 MAX_TEXT = 500
@@ -175,6 +179,7 @@ class _CtrlC:
 
     def _handler(self, signum, frame) -> None:
         self.seen = True
+        note_ctrl_c()  # kept even if a library swallows the KeyboardInterrupt (hexapod_ros/interrupts.py)
         if self.raising:
             raise KeyboardInterrupt
 
@@ -249,6 +254,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INTERNAL
     finally:
         ctrl_c.uninstall(process_is_ending=argv is None)
+        forget_ctrl_c()
 
 
 if __name__ == "__main__":

@@ -23,6 +23,7 @@ import rclpy
 from rclpy.context import Context
 from rclpy.node import Node
 
+from hexapod_ros.interrupts import ctrl_c_seen
 from hexapod_ros.nodes.graph import DuplicateNode, ensure_unique
 
 
@@ -48,6 +49,8 @@ class StopFlag:
 
         for sig in (signal.SIGINT, signal.SIGTERM):
             self._previous[sig] = signal.signal(sig, handler)
+        if ctrl_c_seen():  # a Ctrl-C came before this flag, and something swallowed its exception
+            handler(signal.SIGINT, None)
         return self
 
     def restore(self) -> None:
