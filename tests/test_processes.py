@@ -99,7 +99,9 @@ def test_a_ctrl_c_whose_exception_a_library_swallowed_still_stops_the_program():
 
 #: the moments of the Ctrl-C: the stages a bringup goes through, each observed from outside
 STAGES = {
-    "at once": lambda proc, tmp: True,
+    # at once: as soon as the program runs. Not earlier: between fork and exec the child still has
+    # the test's own (Python) SIGINT handler, which takes the signal and loses it at the exec
+    "at once": lambda proc, tmp: b"hexapod_ros.cli.main" in Path(f"/proc/{proc.pid}/cmdline").read_bytes(),
     "simulator starting": lambda proc, tmp: bool(processes_naming(tmp)),
     "simulator serving": lambda proc, tmp: any((d / "tty").is_symlink() for d in _sim_dirs(tmp)),
     "ready": None,
