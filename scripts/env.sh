@@ -39,7 +39,10 @@ fi
 # A Ctrl-C while the interpreter itself starts (site-packages' .pth hooks, the ROS wheels'
 # bootstrapper: up to 0.7 s on a loaded machine) is one line and exit 130 for hexapod-ros, not
 # Python's KeyboardInterrupt traceback: a hook that runs before every other one installs the
-# handler hexapod_ros.cli.main takes over once it loads (only for hexapod-ros' own command line)
+# handler hexapod_ros.cli.main takes over once it loads (only for hexapod-ros' own command line).
+# The ROS wheels' bootstrapper re-executes the interpreter: a signal caught just before its exec
+# would be lost (a bringup sent SIGINT then ran on), so the hook blocks SIGINT/SIGTERM until the
+# re-executed interpreter's hook unblocks them (pending signals survive an exec)
 site_dir="$("$VENV/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
 cp "$HEXAPOD_ROOT/scripts/00_hexapod_ros_interrupt.pth" "$site_dir/"
 

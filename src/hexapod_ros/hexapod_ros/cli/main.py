@@ -38,6 +38,8 @@ def _interrupted_while_loading(signum, frame) -> None:
 if __name__ == "__main__" or os.path.basename(sys.argv[0] if sys.argv else "") == "hexapod-ros":
     try:
         signal.signal(signal.SIGINT, _interrupted_while_loading)
+        # the start-up hook may have blocked them across the ROS wheels' re-exec (scripts/env.sh)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
     except ValueError:  # not the main thread
         pass
 
