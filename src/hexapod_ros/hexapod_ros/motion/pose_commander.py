@@ -45,6 +45,7 @@ class CommandRejected(ValueError):
 #: first pose estimate: a move is planned from where the actuators are)
 NO_MEASURED_POSE = "no measured pose yet (no joint_states from the driver)"
 
+
 @dataclass(frozen=True)
 class PoseCommandConfig:
     """config/pose_command.yaml (SI units)."""

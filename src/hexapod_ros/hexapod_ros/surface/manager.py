@@ -51,6 +51,10 @@ class TrackTable:
         self.reason = [""] * n
         self.status_code = np.zeros(n, dtype=np.int64)  # index into STATUS_CODES
 
+    def last_heard(self) -> np.ndarray:
+        """(M,) when each master last reported a pose or status; NaN: never."""
+        return np.fmax(self.pose_time, self.status_time)
+
 
 #: PoseStatus states as codes of TrackTable.status_code ('' = no status yet)
 STATUS_CODES = ("",) + PoseStatus.ALL
@@ -78,8 +82,6 @@ class MasterTrack:
     reason = property(lambda self: self._t.reason[self._k])
     status_time = property(lambda self: _time(self._t.status_time[self._k]))
     reported_target = property(lambda self: _optional(self._t.reported_target[self._k]))
-    heard_from = property(lambda self: not (np.isnan(self._t.pose_time[self._k])
-                                            and np.isnan(self._t.status_time[self._k])))
 
     @property
     def command(self) -> np.ndarray | None:
@@ -230,8 +232,7 @@ class SurfaceManager:
     def states(self, now: float) -> list[str]:
         """Every master's state (module text), at once."""
         t = self.table
-        last = np.fmax(t.pose_time, t.status_time)
-        never = np.isnan(last)
+        last = t.last_heard()
         code = t.status_code
         has_command = ~np.isnan(t.command[:, 0])
         within = has_command & ~np.isnan(t.pose[:, 0]) & self._within(t.pose, t.command)
@@ -242,7 +243,8 @@ class SurfaceManager:
         state[code == _CODE[PoseStatus.REJECTED]] = REJECTED
         # it cannot move (its driver is faulted, stopped, disabled or not homed)
         state[np.isin(code, (_CODE[PoseStatus.FAULT], _CODE[PoseStatus.UNAVAILABLE]))] = FAULTED
-        state[never | (now - np.where(never, now, last) > self.config.status_timeout)] = LOST
+        # never heard from, or not for status_timeout (NaN compares false: the first term)
+        state[np.isnan(last) | (now - last > self.config.status_timeout)] = LOST
         return state.tolist()
 
     def unavailable(self, now: float) -> frozenset[int]:
@@ -314,10 +316,11 @@ class SurfaceManager:
         commanded = self.solution.rms if self.solution is not None else model.rms(d)
         slaves = model.layout.slaves_of_masters(bad)
         reasons = [t.reason if s in UNAVAILABLE else "" for t, s in zip(self.tracks, states)]
+        never = np.isnan(self.table.last_heard())
         for k, s in enumerate(states):
             if s == LOST and not reasons[k]:
-                reasons[k] = (f"no pose or status for more than {self.config.status_timeout:g} s"
-                              if self.tracks[k].heard_from else "not heard from yet")
+                reasons[k] = ("not heard from yet" if never[k]
+                              else f"no pose or status for more than {self.config.status_timeout:g} s")
         return SurfaceState(
             time=now, mode=self.mode, master_states=states, reasons=reasons,
             panel_errors=to_rigid(actual), panel_rms=model.panel_rms(actual), flagged=flagged,
