@@ -2,9 +2,16 @@
 
     .venv/bin/python benchmarks/bench_pose_command.py [--moves N]
 
-* latency from `pose_cmd` published to the first axis command frame on the bus, seen by a second
-  host on the simulated bus (the simulator serves socket://127.0.0.1:PORT to several hosts, like
-  nodes on one CAN bus), p50/p99 over N moves;
+* latency from `pose_cmd` published to the first axis command frame on the bus, p50/p99/max over
+  N moves, and where it goes, stage by stage:
+  - `dds`: publish -> the pose-command node's callback (DDS on loopback, the executor's wake-up);
+  - `plan`: callback -> the first command frame written to the adapter (check, plan, inverse
+    kinematics, the driver core's step conversion, the SLCAN encoding and the write);
+  - `bus`: written -> seen on the bus by another host (the simulator's adapter relays it).
+  The other host is a process of its own (`--observe`, a raw TCP SLCAN client in listen-only
+  mode), as a CAN analyser on the bus would be: an observer thread in this process would take
+  the interpreter lock from the nodes it measures (python-can's slcan reads a byte per call).
+  Times are CLOCK_MONOTONIC, one clock for every process of the machine.
 * time to settle for a 10 mm move at the default speed limits: pose_cmd published -> status idle
   (measured pose within tolerance), and the planned move duration beside it.
 DDS on loopback with a domain of its own; every process it starts is stopped by pid.
@@ -14,7 +21,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import selectors
 import socket
+import subprocess
 import sys
 import threading
 import time
@@ -22,7 +31,6 @@ import time
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 30))
 
-import can  # noqa: E402
 import numpy as np  # noqa: E402
 
 from hexapod_ros.protocol.ids import Function, parse_id  # noqa: E402
@@ -35,15 +43,97 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def main() -> None:
+def _is_axis_command(line: bytes) -> bool:
+    """An SLCAN frame line (`tIIIL..` classic, `dIIIL..`/`bIIIL..` FD) carrying an axis command."""
+    if not line or line[:1] not in b"tdb":
+        return False
+    try:
+        fid = parse_id(int(line[1:4], 16))
+    except ValueError:
+        return False
+    return fid is not None and fid.function == Function.AXIS_COMMAND
+
+
+def observe(port: int) -> int:
+    """The other host: after each `K` line on stdin, print `K t` for the first axis command frame
+    on the bus (t = time.monotonic() when its line arrived)."""
+    sock = socket.create_connection(("127.0.0.1", port))
+    sock.sendall(b"C\rS8\rL\r")  # listen-only: it sees the bus, it never sends
+    sock.setblocking(False)
+    sel = selectors.DefaultSelector()
+    sel.register(sock, selectors.EVENT_READ, "bus")
+    sel.register(sys.stdin.fileno(), selectors.EVENT_READ, "arm")
+    armed: str | None = None
+    pending = b""
+    print("ready", flush=True)
+    while True:
+        for key, _ in sel.select():
+            if key.data == "arm":
+                line = os.read(sys.stdin.fileno(), 4096)
+                if not line:
+                    return 0
+                armed = line.decode().split()[-1]
+                continue
+            chunk = sock.recv(1 << 16)
+            if not chunk:
+                return 1
+            now = time.monotonic()
+            pending += chunk
+            *lines, pending = pending.split(b"\r")
+            if armed is not None and any(_is_axis_command(line) for line in lines):
+                print(armed, now, flush=True)
+                armed = None
+
+
+class Observer:
+    """The `--observe` process, armed per move."""
+
+    def __init__(self, port: int) -> None:
+        self.proc = subprocess.Popen([sys.executable, __file__, "--observe", str(port)], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, text=True)
+        if self.proc.stdout.readline().strip() != "ready":
+            raise RuntimeError("the observer did not start")
+        self.seen: dict[int, float] = {}
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            k, t = line.split()
+            self.seen[int(k)] = float(t)
+
+    def arm(self, move: int) -> None:
+        self.proc.stdin.write(f"{move}\n")
+        self.proc.stdin.flush()
+
+    def stop(self) -> None:
+        self.proc.stdin.close()
+        try:
+            self.proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
+
+def stats(values) -> dict:
+    ms = np.asarray(values, dtype=float) * 1e3
+    return {"p50": round(float(np.percentile(ms, 50)), 3), "p99": round(float(np.percentile(ms, 99)), 3),
+            "max": round(float(ms.max()), 3)}
+
+
+def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--moves", type=int, default=20)
+    parser.add_argument("--moves", type=int, default=50)
+    parser.add_argument("--observe", type=int, metavar="PORT", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.observe is not None:
+        return observe(args.observe)
     import rclpy
     from diagnostic_msgs.msg import DiagnosticStatus
     from geometry_msgs.msg import PoseStamped
 
     from hexapod_msgs_py.qos import COMMAND_QOS, STATUS_QOS
+    from hexapod_ros.motion.trajectory import plan_straight_move
     from hexapod_ros.nodes.bringup import BringupOptions, HexapodBringup
 
     port = free_port()
@@ -51,24 +141,29 @@ def main() -> None:
     url = f"socket://127.0.0.1:{port}"
     bringup = HexapodBringup(BringupOptions(sim=False, record=False, driver_overrides={
         "transport.interface": "slcan", "transport.channel": url, "hexapod_id": 1}))
-    listener = can.Bus(interface="slcan", channel=url, sleep_after_open=0)
-    first_frame: dict[int, float] = {}
+    observer = None
     current = {"move": -1}
-    stop = threading.Event()
-
-    def listen():
-        while not stop.is_set():
-            msg = listener.recv(0.1)
-            if msg is None:
-                continue
-            fid = parse_id(msg.arbitration_id)
-            if fid is not None and fid.function == Function.AXIS_COMMAND and current["move"] not in first_frame:
-                first_frame[current["move"]] = time.monotonic()
-
-    thread = threading.Thread(target=listen, daemon=True)
+    callback_at: dict[int, float] = {}
+    written_at: dict[int, float] = {}
     try:
         bringup.start()
-        thread.start()
+        observer = Observer(port)
+        # the stage marks: the pose-command callback's entry and the first command frame's write
+        pose_node, backend = bringup.pose_command, bringup.driver.backend
+        on_pose_cmd, send = pose_node._on_pose_cmd, backend._send
+
+        def timed_on_pose_cmd(h, msg):
+            callback_at.setdefault(current["move"], time.monotonic())
+            return on_pose_cmd(h, msg)
+
+        def timed_send(frames):
+            send(frames)
+            if current["move"] not in written_at and any(
+                    (fid := parse_id(int(i))) is not None and fid.function == Function.AXIS_COMMAND for i in frames.ids):
+                written_at[current["move"]] = time.monotonic()
+
+        pose_node._on_pose_cmd, backend._send = timed_on_pose_cmd, timed_send
+
         ctx = bringup.context
         node = rclpy.create_node("bench_operator", context=ctx)
         ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
@@ -101,15 +196,14 @@ def main() -> None:
                     return idle[0]
             return None
 
-        latencies = []
+        published_at: dict[int, float] = {}
         for k in range(args.moves):
-            # the listener may still be draining the previous move's frames; wait for silence
-            time.sleep(0.3)
+            time.sleep(0.3)  # the previous move's last frames are through the observer
             current["move"] = k
-            t0 = publish(0.0002 * ((k % 2) + 1))
-            wait_idle(t0, 10)
-            if k in first_frame:
-                latencies.append(first_frame[k] - t0)
+            observer.arm(k)
+            published_at[k] = publish(0.0002 * ((k % 2) + 1))
+            wait_idle(published_at[k], 10)
+        moves = [k for k in published_at if k in observer.seen and k in callback_at and k in written_at]
         # settle: home (z = 0) -> 10 mm
         current["move"] = -2
         t0 = publish(0.0)
@@ -117,27 +211,29 @@ def main() -> None:
         time.sleep(0.3)
         t0 = publish(0.010)
         t_idle = wait_idle(t0, 20)
-        from hexapod_ros.motion.trajectory import plan_straight_move
-        cfg = bringup.pose_command.config
+        cfg = pose_node.config
         duration = plan_straight_move(np.zeros(6), [0, 0, 0.010, 0, 0, 0], cfg.motion_limits).duration
-        lat = np.array(latencies) * 1e3
         print(json.dumps({
-            "pose_cmd_to_first_step_frame_ms": {
-                "p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)),
-                "max": float(lat.max()), "moves": int(lat.size)},
+            "pose_cmd_to_first_step_frame_ms": {**stats([observer.seen[k] - published_at[k] for k in moves]),
+                                                "moves": len(moves), "of": args.moves},
+            "stages_ms": {
+                "dds": stats([callback_at[k] - published_at[k] for k in moves]),
+                "plan": stats([written_at[k] - callback_at[k] for k in moves]),
+                "bus": stats([observer.seen[k] - written_at[k] for k in moves]),
+            },
             "settle_10mm_move_s": None if t_idle is None else t_idle - t0,
             "planned_10mm_move_duration_s": duration,
             "limits": {"linear_speed_m_s": cfg.max_linear_speed, "linear_acceleration_m_s2": cfg.max_linear_acceleration},
-            "transport": "slcan over socket://127.0.0.1 to the simulator process",
+            "transport": "slcan over socket://127.0.0.1 to the simulator process; observer: another TCP host",
         }, indent=2))
         ex.shutdown()
         node.destroy_node()
     finally:
-        stop.set()
-        thread.join(timeout=2) if thread.is_alive() else None
+        if observer is not None:
+            observer.stop()
         bringup.shutdown()
-        listener.shutdown()
         sim.stop()
+    return 0
 
 
 if __name__ == "__main__":

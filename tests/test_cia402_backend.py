@@ -355,6 +355,40 @@ def test_lost_heartbeat_and_a_silent_drive_are_detected(rig):
     ready(backend)
 
 
+def test_a_reader_held_up_is_not_taken_for_silent_drives(rig):
+    """The reader's wait ends empty and its thread runs again only after more than the heartbeat
+    timeout (a busy machine); meanwhile the SYNC cycle goes on and the TPDOs and heartbeats pile up
+    unread. Silence is judged up to when the reader last had the bus in hand: no fault. A reader
+    that stays away beyond 5 x the watchdog is a fault of its own, named, latched once."""
+    from hexapod_ros.protocol.frames import FrameArray
+
+    r = rig()
+    backend, _ = r.backend()
+    backend.activate(time.monotonic())
+    ready(backend)
+    bus = backend._bus
+    real_recv = bus.recv_batch
+    hold = {"seconds": 1.6 * backend.config.heartbeat_timeout, "calls": 0}
+
+    def recv_batch(timeout):
+        hold["calls"] += 1
+        if hold["seconds"]:
+            seconds, hold["seconds"] = hold["seconds"], 0.0
+            time.sleep(seconds)
+            bus.drained = True
+            return FrameArray.empty()
+        return real_recv(timeout)
+
+    bus.recv_batch = recv_batch
+    assert wait_for(lambda: hold["calls"] > 20, 10)  # held up once, then reading again
+    assert backend.state(0).state == DriverState.READY, backend.state(0).faults
+    hold["seconds"] = 6 * backend.config.watchdog_timeout  # stalled beyond 5 x the watchdog
+    assert wait_for(lambda: backend.state(0).state == DriverState.FAULT, 10)
+    assert wait_for(lambda: hold["seconds"] == 0.0 and hold["calls"] > 40, 10)
+    stalled = [f for f in backend.state(0).faults if "reader is stalled" in f]
+    assert len(stalled) == 1, backend.state(0).faults
+
+
 def test_a_fault_stops_its_own_hexapod_only(rig):
     r = rig(ids=(1, 2))
     backend, _ = r.backend()

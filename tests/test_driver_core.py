@@ -403,5 +403,7 @@ def test_silence_is_judged_up_to_when_the_bus_was_really_read():
     feed_heartbeat(core, 0.95)
     assert len(core.tick(0.96, observed=0.96)) == 0 and core.mode[0] == DriverState.READY
     frames = core.tick(3.0, observed=1.0)
-    assert core.mode[0] == DriverState.FAULT and "has not been read for 2.00 s" in core.fault_reasons[0][0]
+    assert core.mode[0] == DriverState.FAULT and "has not been read for over 1.5 s" in core.fault_reasons[0][0]
     assert functions(frames) == [Function.EMERGENCY_STOP]
+    core.tick(3.5, observed=1.0)  # still stalled: the same fault, not one more reason every tick
+    assert len([r for r in core.fault_reasons[0] if "has not been read" in r]) == 1, core.fault_reasons[0]

@@ -10,6 +10,7 @@ import math
 import select
 import sys
 import threading
+import time
 
 import pytest
 import rclpy
@@ -419,6 +420,38 @@ def test_delay_beyond_the_watchdog_faults(rig):
     r.ctl("fault delay seconds=1.0")
     assert r.wait_state("fault")
     assert any("watchdog" in f for f in r.node.snapshot()["faults"])
+
+
+def test_a_reader_held_up_after_an_empty_read_does_not_take_the_statuses_it_has_not_read_for_silence(rig):
+    """The reader's wait ends with nothing there, and the thread runs again only a second later
+    (descheduled, or kept from the interpreter lock by another thread's long call): the statuses
+    that came meanwhile are unread. `observed` may vouch for the bus up to when the read began,
+    never up to when the thread ran again, or the watchdog faults healthy controllers (it did,
+    after a multi-host restore)."""
+    from hexapod_ros.protocol.frames import FrameArray
+
+    r = rig()
+    backend = r.node.backend
+    bus = backend._bus
+    real_recv = bus.recv_batch
+    held = {"began": None, "observed_after": None, "calls": 0}
+
+    def recv_batch(timeout):
+        held["calls"] += 1
+        if held["calls"] == 1:  # the wait that ends empty, and the thread held up after it
+            held["began"] = time.monotonic()
+            time.sleep(3 * FAST["watchdog_timeout"])
+            bus.drained = True
+            return FrameArray.empty()
+        if held["calls"] == 2:
+            held["observed_after"] = backend.observed()
+        return real_recv(timeout)
+
+    bus.recv_batch = recv_batch
+    assert wait_for(lambda: held["observed_after"] is not None, TIMEOUT)
+    assert held["observed_after"] <= held["began"], held
+    assert wait_for(lambda: held["calls"] > 20, TIMEOUT)  # the statuses read since
+    assert r.state() == "ready" and not r.node.snapshot()["faults"], r.node.snapshot()
 
 
 def test_malformed_and_unknown_frames_are_counted_and_ignored(rig):

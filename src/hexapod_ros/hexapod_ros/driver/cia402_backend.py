@@ -329,6 +329,9 @@ class Cia402Backend(DriverBackend):
         self._reconnect_at = 0.0
         self._master_beat_at = 0.0
         self._opened = False  # open() completed: supervision runs
+        # monotonic [s] up to which the reader had everything on the bus in hand (the start of its
+        # last read that drained the adapter): silence is judged up to then (StepperBackend's rule)
+        self._observed: float | None = None
         self._late_noted = -1e9
         self.resolution_note = self._resolution_note()
 
@@ -398,6 +401,7 @@ class Cia402Backend(DriverBackend):
         self._bus = bus
         self.network.bus = bus
         self.link_up = True
+        self._observed = None
         self._stop.clear()
         self._start_thread(self._read_loop, f"cia402-reader {transport.channel}")
         try:
@@ -1087,6 +1091,7 @@ class Cia402Backend(DriverBackend):
             if bus is None:
                 self._stop.wait(0.05)
                 continue
+            read_at = time.monotonic()
             try:
                 frames = bus.recv_batch(0.05)
             except Exception as exc:
@@ -1104,6 +1109,8 @@ class Cia402Backend(DriverBackend):
                     self.stats.malformed_frames += len(bad)
                     self._note(WARN, f"malformed data from the adapter ignored: {bad[0][:40]!r}")
             if not len(frames):
+                if getattr(bus, "drained", True):
+                    self._observed = read_at
                 continue
             for message in frames.to_messages():
                 self.stats.frames_received += 1
@@ -1112,6 +1119,8 @@ class Cia402Backend(DriverBackend):
                     continue
                 self.network.notify(message.arbitration_id, bytearray(message.data), message.timestamp)
             self._flush()
+            if getattr(bus, "drained", True):
+                self._observed = read_at
 
     def _lose_link(self, reason: str) -> None:
         with self._lock:
@@ -1147,6 +1156,7 @@ class Cia402Backend(DriverBackend):
             self._bus = bus
             self.network.bus = bus
             self.link_up = True
+            self._observed = None
             self.stats.reconnects += 1
             self._note(WARN, "bus link restored: every drive is configured again; ~/recover each hexapod")
             self._dirty.update(range(len(self.hexapods)))
@@ -1234,17 +1244,25 @@ class Cia402Backend(DriverBackend):
         if not self.link_up or not self._opened:
             return
         cfg = self.config
+        # what the reader has not read yet is not silence: judged up to when it last had it all
+        observed = self._observed
+        seen = now if observed is None else min(now, observed)
+        if now - seen > 5 * cfg.watchdog_timeout:  # one reason text, so that it latches once
+            for h in self.hexapods:
+                self._latch(h, f"the bus has not been read for over {5 * cfg.watchdog_timeout:g} s "
+                               f"(the driver's reader is stalled)")
+            return
         for h in self.hexapods:
             for a in h.axes:
                 if not a.configured or a.configuring:
                     continue
                 # TPDOs answer our SYNCs: silent only if it let the SYNCs of a whole watchdog period pass
                 # (a cycle thread held up by a busy machine sent none, and that is no fault of the drive)
-                if (a.tpdo_time is not None and now - a.tpdo_time > cfg.watchdog_timeout
+                if (a.tpdo_time is not None and seen - a.tpdo_time > cfg.watchdog_timeout
                         and a.syncs_since_tpdo >= max(3, int(cfg.watchdog_timeout * self.cfg.control_rate))):
                     self._latch(h, f"{a.label}: no status (TPDO1) to {a.syncs_since_tpdo} SYNCs "
                                    f"(watchdog {cfg.watchdog_timeout} s)", a)
-                if a.heartbeat_time is not None and now - a.heartbeat_time > cfg.heartbeat_timeout:
+                if a.heartbeat_time is not None and seen - a.heartbeat_time > cfg.heartbeat_timeout:
                     self._latch(h, f"{a.label}: heartbeat lost", a)
                 if (self.cfg.mode == "pp" and a.pp_phase != "idle" and self.active and not self._latched(h)
                         and now - a.pp_sent > cfg.ack_timeout):

@@ -394,8 +394,8 @@ class BusDriverCore:
         exhausted = due & (self.retries >= cfg.max_retries)
         out = []
         if now - seen > 5 * cfg.watchdog_timeout:  # our own reader has not looked for that long
-            for i in np.flatnonzero(active):
-                out.append(self._latch(int(i), f"the bus has not been read for {now - seen:.2f} s "
+            for i in np.flatnonzero(active):  # one reason text, so that it latches once, not every tick
+                out.append(self._latch(int(i), f"the bus has not been read for over {5 * cfg.watchdog_timeout:g} s "
                                                f"(the driver's reader is stalled)", now))
         for i, k in np.argwhere(stale):
             out.append(self._latch(int(i), f"{ACTUATOR_NAMES[k]}: no status within the watchdog "

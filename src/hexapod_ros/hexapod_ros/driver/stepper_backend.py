@@ -272,10 +272,14 @@ class StepperBackend(DriverBackend):
                 continue
             # `observed`: everything on the bus up to this moment has been read and handled, what
             # the watchdog may judge silence against (core.tick); a read that did not drain what
-            # was waiting (a reader behind a backlog) does not advance it
+            # was waiting (a reader behind a backlog) does not advance it. An empty read vouches
+            # for the bus up to when it began, not up to when this thread ran again: a thread
+            # descheduled (or kept from the interpreter lock) after its wait ended finds the
+            # statuses that came meanwhile still unread, and taking "now" for observed made the
+            # watchdog fault healthy controllers (the multi-host restore fault)
             if not len(frames) and not bad:
                 if getattr(bus, "drained", True):
-                    self._observed = time.monotonic()
+                    self._observed = read_at
                 continue
             now = time.monotonic()
             with self._lock:

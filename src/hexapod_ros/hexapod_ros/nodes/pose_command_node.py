@@ -187,12 +187,16 @@ class PoseCommandNode(Node):
             if len(self.hexapods) == 1:
                 self._publish_status(h, force=True)
             return
-        self._log(INFO, "moving", f"{h.namespace}: moving to {describe_pose(target)} in {move.duration:.3f} s")
+        single = len(self.hexapods) == 1
+        if single:  # the first sample now, before anything that is not on the way to the bus
+            self._stream(h, now)
+        # (rclpy's logger finds its caller with `inspect`, ~1 ms a call on an idle core: it comes
+        # after the first sample, off the pose_cmd -> first frame path; profiled)
         h.target_pub.publish(pose_to_stamped(target[:3], rpy_to_quaternion(target[3:]), self._frames.base,
                                              self.get_clock().now().to_msg()))
-        if len(self.hexapods) == 1:  # the first sample and the new status now
-            self._stream(h, now)
+        if single:
             self._publish_status(h, force=True)
+        self._log(INFO, "moving", f"{h.namespace}: moving to {describe_pose(target)} in {move.duration:.3f} s")
         # Many hexapods (a sector): the next control step streams the first sample with every
         # other hexapod's (one batch per bus) and publishes the changed statuses in one
         # /diagnostics array, at most one period later. The manager commands a whole sector at
@@ -234,24 +238,30 @@ class PoseCommandNode(Node):
             if driver.flush is not None:
                 driver.flush()
 
-    def _stream(self, h: _Hexapod, now: float, drivers: dict | None = None) -> None:
-        """The leg command of `h` at `now`, if any; a local driver gets it in hand and, with
-        `drivers` (one control step of many hexapods), is flushed by the caller (else at once)."""
+    def _stream(self, h: _Hexapod, now: float, step: tuple[dict, list] | None = None) -> None:
+        """The leg command of `h` at `now`, if any. A local driver gets it in hand and sends it
+        before it is published for the observers (a publish is ~0.1-0.5 ms the bus need not wait
+        for); with `step` (drivers, publications: one control step of many hexapods) the caller
+        flushes every driver once, then publishes."""
         # a driver in this process says up to when it has delivered; over DDS, what arrived
         # while this process stalled waits in the middleware and is taken before this timer
         driver_node = local_link.producer_of(local_link.JOINT_STATES, self.context, h.namespace)
         lengths = h.commander.tick(now, driver_node.delivered_until() if driver_node is not None else None)
-        if lengths is not None:
-            msg = lengths_to_joint_state(lengths, self.get_clock().now().to_msg())
-            driver = local_link.consumer_of(local_link.LEG_CMD, self.context, h.namespace)
-            if driver is not None:  # the driver of this hexapod runs in this process: in hand
-                driver.deliver(msg)  # first, so that a slow publish cannot age the command
-            h.leg_pub.publish(msg)  # for every observer (and the driver, when it runs elsewhere)
+        if lengths is None:
+            return
+        msg = lengths_to_joint_state(lengths, self.get_clock().now().to_msg())
+        driver = local_link.consumer_of(local_link.LEG_CMD, self.context, h.namespace)
+        if driver is not None:  # the driver of this hexapod runs in this process: in hand
+            driver.deliver(msg)
+        if step is None:
             if driver is not None:
-                if drivers is None:
-                    self._flush_drivers({id(driver): driver})
-                else:
-                    drivers[id(driver)] = driver
+                self._flush_drivers({id(driver): driver})
+            h.leg_pub.publish(msg)  # for every observer (and the driver, when it runs elsewhere)
+        else:
+            drivers, publications = step
+            if driver is not None:
+                drivers[id(driver)] = driver
+            publications.append((h.leg_pub, msg))
 
     def _on_tick(self) -> None:
         """One control step: every hexapod's leg command, one batch of forward kinematics, the
@@ -263,9 +273,12 @@ class PoseCommandNode(Node):
         if self._next_tick < t0:  # fell behind: count it once, do not try to catch up
             self._next_tick = t0 + period
         drivers: dict = {}
+        publications: list = []
         for h in self.hexapods:
-            self._stream(h, t0, drivers)
+            self._stream(h, t0, (drivers, publications))
         self._flush_drivers(drivers)
+        for publisher, msg in publications:
+            publisher.publish(msg)
         self._estimate(t0)
         published = [m for m in (self._publish_status(h, diagnostics=False) for h in self.hexapods) if m is not None]
         self._publish_diagnostics(published)
