@@ -8,7 +8,13 @@ import pytest
 
 from hexapod_msgs_py.names import PoseStatus
 from hexapod_ros.kinematics import Hexapod
-from hexapod_ros.motion.pose_commander import CommandRejected, PoseCommandConfig, PoseCommander, target_from_message
+from hexapod_ros.motion.pose_commander import (
+    CommandRejected,
+    PoseCommandConfig,
+    PoseCommander,
+    plan_moves,
+    target_from_message,
+)
 from hexapod_ros.motion.trajectory import MotionLimits, TrapezoidProfile, plan_straight_move
 
 HX = Hexapod()
@@ -151,6 +157,42 @@ def test_a_path_that_leaves_the_workspace_on_the_way_is_rejected():
     with pytest.raises(CommandRejected, match="path leaves the workspace .* s into the move"):
         c.command(b, 0.0)
     assert c.move is None
+
+
+def test_many_commands_planned_in_one_batch_are_exactly_those_planned_one_by_one():
+    """A sector plans the pose_cmds of a control step together: each gets the move or the
+    rejection (with its reason) it would get alone, and streams the very same lengths."""
+    a, b = _path_leaving_workspace()
+
+    def cases():
+        faulted = ready()
+        faulted.fault("stall")
+        unmeasured = PoseCommander(HX, CFG)
+        unmeasured.driver_changed("ready", True, "", False)
+        out = [(ready(), HOME + np.r_[rng.uniform(-3e-3, 3e-3, 3), rng.uniform(-0.01, 0.01, 3)]) for _ in range(5)]
+        return out + [(faulted, HOME), (ready(), HOME + [0, 0, 0.030, 0, 0, 0]), (unmeasured, HOME),
+                      (ready(at=a), b), (ready(), HOME + [0.004, 0, 0, 0, 0, 0.02])]
+
+    rng = np.random.default_rng(7)
+    batch = cases()
+    results = plan_moves(batch, 0.5)
+    rng = np.random.default_rng(7)
+    alone = []
+    for c, target in cases():
+        try:
+            alone.append(c.command(target, 0.5))
+        except CommandRejected as exc:
+            alone.append(exc)
+        alone[-1] = (alone[-1], c)
+    kinds = [type(r).__name__ for r in results]
+    assert kinds == [type(r).__name__ for r, _ in alone]
+    assert kinds.count("CommandRejected") == 4 and kinds.count("StraightMove") == 6
+    for (c, _), result, (expected, c_alone) in zip(batch, results, alone):
+        if isinstance(result, CommandRejected):
+            assert str(result) == str(expected) and c.move is None
+        else:
+            assert result.duration == expected.duration and c.state == PoseStatus.MOVING
+            assert np.array_equal(run_to_end(c, 0.5)[0], run_to_end(c_alone, 0.5)[0])
 
 
 def test_new_command_while_moving_replans_from_the_pose_being_streamed():

@@ -28,6 +28,7 @@ import numpy as np
 
 from hexapod_msgs_py.names import PoseStatus
 from hexapod_ros.config_loading import default_config_path, load_file, require
+from hexapod_ros.errors import HexapodError
 from hexapod_ros.kinematics import Hexapod
 from hexapod_ros.kinematics.limits import format_number
 from hexapod_ros.motion.trajectory import MotionLimits, StraightMove, plan_straight_move
@@ -175,38 +176,31 @@ class PoseCommander:
         """Validate `target` (6,) and plan the move from where the actuators are; raise
         CommandRejected. Every sample of the move is inverse-solved and checked against the
         limits before the move is accepted, so a path that leaves the workspace on the way is
-        refused whole."""
+        refused whole. (`plan_moves` with one command: the same code for one hexapod and many.)"""
+        result = plan_moves([(self, target)], now)[0]
+        if isinstance(result, CommandRejected):
+            raise result
+        return result
+
+    def admit(self) -> None:
+        """The states in which no command is taken, whatever the target (CommandRejected)."""
         if self.state == PoseStatus.FAULT:
             raise CommandRejected(f"in fault ({self.reason}); call recover first")
         if not self.driver_executes:
             raise CommandRejected(self.reason or "the driver does not execute motion")
-        target = np.asarray(target, dtype=float)
-        violations = self.hexapod.check(target)
-        if violations:
-            raise CommandRejected("target outside the workspace: " + "; ".join(v.describe() for v in violations))
-        start = self.start_pose(now)
-        if start is None:
-            raise CommandRejected(NO_MEASURED_POSE)
-        move = plan_straight_move(start, target, self.config.motion_limits)
-        times, poses = move.samples(self.config.control_period)
-        margins = self.hexapod.limit_margins(poses)
-        bad = np.flatnonzero((margins < 0).any(axis=1))
-        if bad.size:
-            k = int(bad[0])
-            first = self.hexapod.check(poses[k])
-            raise CommandRejected(
-                f"path leaves the workspace {times[k]:.3f} s into the move: "
-                + "; ".join(v.describe() for v in first))
+
+    def _start(self, move: StraightMove, times: np.ndarray, lengths: np.ndarray, target: np.ndarray,
+               now: float) -> None:
+        """Take a checked move: its samples' times and lengths stream from `now` on."""
         self.move = move
         self.path_time, self._path_clock = 0.0, now
         self._settle_deadline = math.inf
         self._move_times = times
-        self._move_lengths = self.hexapod.inverse(poses)
-        self._target_lengths = self._move_lengths[-1]
+        self._move_lengths = lengths
+        self._target_lengths = lengths[-1]
         self.target = target
         self.last_rejection = ""
         self._set(PoseStatus.MOVING)
-        return move
 
     def home(self, now: float) -> StraightMove:
         """Move to the home pose."""
@@ -336,3 +330,67 @@ class PoseCommander:
     def _set(self, state: str, reason: str = "") -> None:
         self.state = state
         self.reason = reason
+
+
+def plan_moves(commands: list[tuple[PoseCommander, np.ndarray]], now: float) -> list[StraightMove | CommandRejected]:
+    """Validate and plan the commands (commander, (6,) target) of many hexapods at once: the
+    accepted move or the CommandRejected of each, in order; accepted ones are streaming from `now`.
+
+    The checks and their order are `PoseCommander.command`'s (it is this with one command): the
+    commander's state, the target against the workspace, a measured start, then every sample of
+    the path. The inverse kinematics and the limits of every target and of every sample of every
+    path are one batch call each per hexapod model: a sector's masters commanded together (the
+    manager's new elevation) cost one set of array operations instead of one per master (81
+    masters: ~1 ms per master one by one, profiled). A commander must not appear twice."""
+    results: list[StraightMove | CommandRejected | None] = [None] * len(commands)
+    groups: dict[tuple[int, int], list[tuple[int, PoseCommander, np.ndarray]]] = {}
+    for i, (c, target) in enumerate(commands):
+        try:
+            c.admit()
+        except CommandRejected as exc:
+            results[i] = exc
+            continue
+        groups.setdefault((id(c.hexapod), id(c.config)), []).append((i, c, np.asarray(target, dtype=float)))
+    for group in groups.values():
+        hexapod, config = group[0][1].hexapod, group[0][1].config
+        try:
+            _plan_group(hexapod, config, group, results, now)
+        except HexapodError as exc:  # not attributable to one command: none of them moves
+            for i, _, _ in group:
+                if results[i] is None:
+                    results[i] = CommandRejected(str(exc))
+    return results  # type: ignore[return-value]
+
+
+def _plan_group(hexapod: Hexapod, config: PoseCommandConfig, group, results: list, now: float) -> None:
+    """plan_moves for commanders of one hexapod model and configuration."""
+    outside = (hexapod.limit_margins(np.stack([t for _, _, t in group])) < 0).any(axis=1)
+    planned = []
+    for (i, c, target), bad in zip(group, outside):
+        if bad:
+            results[i] = CommandRejected("target outside the workspace: "
+                                         + "; ".join(v.describe() for v in hexapod.check(target)))
+            continue
+        start = c.start_pose(now)
+        if start is None:
+            results[i] = CommandRejected(NO_MEASURED_POSE)
+            continue
+        move = plan_straight_move(start, target, config.motion_limits)
+        times, poses = move.samples(config.control_period)
+        planned.append((i, c, target, move, times, poses))
+    if not planned:
+        return
+    poses = np.concatenate([p for *_, p in planned])
+    margins, lengths = hexapod.limit_margins(poses), hexapod.inverse(poses)
+    at = 0
+    for i, c, target, move, times, own in planned:
+        span = slice(at, at + len(own))
+        at = span.stop
+        bad = np.flatnonzero((margins[span] < 0).any(axis=1))
+        if bad.size:
+            k = int(bad[0])
+            results[i] = CommandRejected(f"path leaves the workspace {times[k]:.3f} s into the move: "
+                                         + "; ".join(v.describe() for v in hexapod.check(own[k])))
+            continue
+        c._start(move, times, lengths[span], target, now)
+        results[i] = move

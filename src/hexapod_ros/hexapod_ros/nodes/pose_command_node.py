@@ -53,6 +53,7 @@ from hexapod_ros.motion.pose_commander import (
     PoseCommandConfig,
     PoseCommander,
     describe_pose,
+    plan_moves,
     target_from_message,
 )
 from hexapod_ros.nodes import local_link
@@ -119,6 +120,7 @@ class PoseCommandNode(Node):
         self.ticks = 0
         self._next_tick = None
         self._window: list[float] = []
+        self._pending: list[tuple[_Hexapod, np.ndarray]] = []  # pose_cmds for the next control step
         if stats_period > 0:
             self._stats_pub = self.create_publisher(String, "~/stats", STATUS_QOS)
             self.create_timer(stats_period, self._publish_stats)
@@ -175,34 +177,74 @@ class PoseCommandNode(Node):
     # ------------------------------------------------------------------ inputs
     def _on_pose_cmd(self, h: _Hexapod, msg: PoseStamped) -> None:
         now = time.monotonic()
-        c = h.commander
         position, quaternion = pose_msg_arrays(msg.pose)
         try:
             target = target_from_message(self.hexapod, position, quaternion, msg.header.frame_id,
                                          self.config.quaternion_norm_tolerance)
-            move = c.command(target, now)
+            h.commander.admit()  # a state that refuses every command refuses it now, not later
         except (CommandRejected, HexapodError) as exc:
-            c.reject(str(exc))
-            self._log(WARN, "rejected", f"{h.namespace}: pose_cmd rejected: {exc}")
-            if len(self.hexapods) == 1:
-                self._publish_status(h, force=True)
+            self._rejected(h, exc)
             return
-        single = len(self.hexapods) == 1
-        if single:  # the first sample now, before anything that is not on the way to the bus
-            self._stream(h, now)
+        if len(self.hexapods) > 1:
+            # Many hexapods (a sector): the next control step plans every pose_cmd that came
+            # meanwhile in one batch (motion.pose_commander.plan_moves), streams their first
+            # samples with every other hexapod's (one batch per bus) and publishes the changed
+            # statuses in one /diagnostics array, at most one period later. The manager commands
+            # a whole sector at once: 81 pose_cmds each planned, written to the bus and published
+            # on arrival held a sector's control step back by a fifth of its thread (profiled)
+            self._pending.append((h, target))
+            return
+        move = plan_moves([(h.commander, target)], now)[0]
+        if isinstance(move, CommandRejected):
+            self._rejected(h, move)
+            return
+        self._stream(h, now)  # the first sample now, before anything not on the way to the bus
         # (rclpy's logger finds its caller with `inspect`, ~1 ms a call on an idle core: it comes
         # after the first sample, off the pose_cmd -> first frame path; profiled)
-        h.target_pub.publish(pose_to_stamped(target[:3], rpy_to_quaternion(target[3:]), self._frames.base,
-                                             self.get_clock().now().to_msg()))
-        if single:
+        self._accepted(h, target, move.duration)
+        self._publish_status(h, force=True)
+
+    def _rejected(self, h: _Hexapod, exc: Exception) -> None:
+        h.commander.reject(str(exc))
+        self._log(WARN, "rejected", f"{h.namespace}: pose_cmd rejected: {exc}")
+        if len(self.hexapods) == 1:  # many: the control step publishes the changed statuses
             self._publish_status(h, force=True)
-        self._log(INFO, "moving", f"{h.namespace}: moving to {describe_pose(target)} in {move.duration:.3f} s")
-        # Many hexapods (a sector): the next control step streams the first sample with every
-        # other hexapod's (one batch per bus) and publishes the changed statuses in one
-        # /diagnostics array, at most one period later. The manager commands a whole sector at
-        # once, and 81 pose_cmds each writing its first sample to the bus and publishing its
-        # status and diagnostics cost a fifth of a sector's executor thread at 10 Hz (profiled),
-        # holding its control step back by as much
+
+    def _accepted(self, h: _Hexapod, target: np.ndarray, duration: float,
+                  publications: list | None = None) -> None:
+        msg = pose_to_stamped(target[:3], rpy_to_quaternion(target[3:]), self._frames.base,
+                              self.get_clock().now().to_msg())
+        if publications is None:
+            h.target_pub.publish(msg)
+        else:
+            publications.append((h.target_pub, msg))
+        self._log(INFO, "moving", f"{h.namespace}: moving to {describe_pose(target)} in {duration:.3f} s")
+
+    def _drop_pending(self, h: _Hexapod, why: str) -> None:
+        """A stop, home or recover of `h`, or a change of what its driver executes, comes after
+        the pose_cmds still waiting for the control step: they are dropped (said), never started
+        after it."""
+        kept = [(p, t) for p, t in self._pending if p is not h]
+        if len(kept) != len(self._pending):
+            dropped = len(self._pending) - len(kept)
+            self._pending = kept
+            self._log(WARN, "dropped", f"{h.namespace}: {dropped} pose_cmd(s) not started: {why}")
+
+    def _start_pending(self, now: float, publications: list) -> None:
+        """The pose_cmds since the last control step, planned in one batch (per hexapod in the
+        order they came: a second one for the same hexapod is planned after the first)."""
+        pending, self._pending = self._pending, []
+        while pending:
+            batch, later, seen = [], [], set()
+            for h, target in pending:
+                (later if h.index in seen else batch).append((h, target))
+                seen.add(h.index)
+            for (h, target), move in zip(batch, plan_moves([(h.commander, t) for h, t in batch], now)):
+                if isinstance(move, CommandRejected):
+                    self._rejected(h, move)
+                else:
+                    self._accepted(h, target, move.duration, publications)
+            pending = later
 
     def _on_joint_states(self, h: _Hexapod, msg: JointState) -> None:
         try:
@@ -226,6 +268,7 @@ class PoseCommandNode(Node):
             self._publish_status(h, force=True)
         latched = status.state in LATCHED_DRIVER_STATES or (not status.link_up and status.state != DriverState.INACTIVE)
         if h.commander.driver_changed(status.state, status.accepts_motion, status.refusal(), latched):
+            self._drop_pending(h, f"the driver is {status.state} since")
             c = h.commander
             text = f"{h.namespace}: {c.state}: {c.reason}" if c.reason else f"{h.namespace}: {c.state}"
             self._log(ERROR if c.state == PoseStatus.FAULT else WARN, c.state, text)
@@ -274,6 +317,8 @@ class PoseCommandNode(Node):
             self._next_tick = t0 + period
         drivers: dict = {}
         publications: list = []
+        if self._pending:
+            self._start_pending(t0, publications)
         for h in self.hexapods:
             self._stream(h, t0, (drivers, publications))
         self._flush_drivers(drivers)
@@ -339,12 +384,14 @@ class PoseCommandNode(Node):
 
     # ------------------------------------------------------------------ services
     def _on_stop(self, h: _Hexapod, response):
+        self._drop_pending(h, "stop requested since")
         h.commander.stop(time.monotonic())
         response.success, response.message = True, "stopped"
         self._publish_status(h, force=True)
         return response
 
     def _on_home(self, h: _Hexapod, response):
+        self._drop_pending(h, "home requested since")
         now = time.monotonic()
         try:
             move = h.commander.home(now)
@@ -357,6 +404,7 @@ class PoseCommandNode(Node):
         return response
 
     def _on_recover(self, h: _Hexapod, response):
+        self._drop_pending(h, "recover requested since")
         if h.driver_recover.service_is_ready():
             future = h.driver_recover.call_async(Trigger.Request())
             future.add_done_callback(lambda f: self._driver_recovered(h, f))
