@@ -7,7 +7,8 @@ Per diameter (the default layout rules, pitch 1.22 m): layout generation, model 
 coupling B), first fit (factorisation of the normal equations), a surface update (a new
 elevation: re-fit with the cached factor, limits check of every hexapod included), a re-fit
 around three faulted masters (a new factorisation), the surface-state evaluation from reported
-poses (what the manager does every publish period), and the manager core's whole update.
+poses (what the manager does every publish period), and the manager core's whole update. And a
+sector's planning of 81 pose_cmds that come at once, one by one and in one batch.
 Times are medians [s]; "growth" is the fitted exponent t ~ masters^k of the update time.
 
 --e2e DIAMETER:SECTORS:RATE runs the surface end to end on its real stack (`hexapod-ros surface
@@ -83,6 +84,46 @@ def bench(diameter: float, repeats: int) -> dict:
         "surface_update_s": t_update, "refit_three_faulted_s": t_fault, "state_evaluation_s": t_state,
         "manager_update_s": t_manager,
     }
+
+
+def sector_burst(masters: int, repeats: int, rate: float = 10.0) -> dict:
+    """A sector's pose-command step when the manager commands its masters at once (a new
+    elevation): every pose_cmd validated and planned, every sample of every path inverse-solved
+    and checked, one by one (`PoseCommander.command`) and in one batch (`plan_moves`, what the
+    sector's node does), median [s]."""
+    from hexapod_ros.kinematics import Hexapod
+    from hexapod_ros.motion.pose_commander import PoseCommandConfig, PoseCommander, plan_moves
+
+    hexapod = Hexapod()
+    config = replace(PoseCommandConfig.from_yaml(), control_rate_hz=rate)
+    rng = np.random.default_rng(1)
+    # what a new elevation asks of a master: a few mm of piston and tilt
+    targets = [hexapod.home_pose + np.r_[0, 0, rng.uniform(1e-3, 3e-3), rng.uniform(-1e-3, 1e-3, 2), 0]
+               for _ in range(masters)]
+
+    def commanders():
+        out = []
+        for _ in range(masters):
+            c = PoseCommander(hexapod, config)
+            c.driver_changed("ready", True, "", False)
+            c.measured(hexapod.inverse(hexapod.home_pose), 0.0)
+            c.accept_estimate(hexapod.home_pose)
+            out.append(c)
+        return out
+
+    one, batch = [], []
+    for _ in range(repeats):
+        cs = commanders()
+        t = time.perf_counter()
+        for c, target in zip(cs, targets):
+            c.command(target, 0.0)
+        one.append(time.perf_counter() - t)
+        cs = commanders()
+        t = time.perf_counter()
+        plan_moves(list(zip(cs, targets)), 0.0)
+        batch.append(time.perf_counter() - t)
+    return {"masters": masters, "control_rate_hz": rate, "one_by_one_s": statistics.median(one),
+            "batch_s": statistics.median(batch)}
 
 
 class ProcessMeter:
@@ -259,6 +300,7 @@ def main() -> None:
     print(json.dumps({
         "benchmark": "surface_update_compute", "python": platform.python_version(), "cpus": os.cpu_count(),
         "rows": rows, "growth_exponent_vs_masters": growth,
+        "sector_burst_81_masters": sector_burst(81, args.repeats),
     }, indent=1))
 
 
