@@ -263,6 +263,30 @@ def test_faults_in_statuses_latch_once_and_old_statuses_do_not_relatch():
     assert core.mode[0] == DriverState.FAULT  # the controller still reports it after recovery
 
 
+def test_a_read_that_holds_statuses_from_before_and_after_the_recovery_judges_each_by_its_own_echo():
+    """A reader behind a loaded machine reads several status rounds at once: the rounds the
+    controllers sent before they saw the ClearFault still carry the e-stop it clears. Each status
+    is judged by its own echo, not by what a later status of the same read showed (that made an
+    e-stop the driver itself sent and cleared read as 'not requested by this driver')."""
+    core = ready_core()
+    assert core.stop(0, 0.1).ok
+    feed_status(core, 0.12, faults=Fault.ESTOP, state=AxisState.ESTOP)
+    outcome = core.recover(0, 0.15)
+    assert outcome.ok and core.mode[0] == DriverState.READY
+    seq = int(decoded(outcome.frames).commands["sequence"][0])
+    echo = np.zeros(6, dtype=np.int64)
+    before = codec.encode_axis_statuses(int(core.ids[0]), np.arange(6), [0] * 6, int(AxisState.ESTOP), True, True,
+                                        False, False, np.full(6, int(Fault.ESTOP)), seq - 1, 0)
+    after = codec.encode_axis_statuses(int(core.ids[0]), np.arange(6), [0] * 6, int(AxisState.IDLE), True, True,
+                                       False, False, echo, seq, 0)
+    frames, _ = feed(core, FrameArray.concat([before, after]), 0.2)
+    assert core.mode[0] == DriverState.READY and core.fault_reasons[0] == [], core.fault_reasons[0]
+    assert len(frames) == 0
+    # and a status after the recovery that still shows an e-stop is one (not ours any more)
+    feed_status(core, 0.25, faults=Fault.ESTOP, state=AxisState.ESTOP, seq=seq)
+    assert core.mode[0] == DriverState.FAULT and "not requested by this driver" in core.fault_reasons[0][0]
+
+
 def test_following_error_at_rest_and_restart_detection():
     core = ready_core(following_error=5 * STEP)
     core.command_lengths(0, HOME + 100 * STEP, 0.0, 0.02)

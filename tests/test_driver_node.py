@@ -36,8 +36,9 @@ H0, L0, STEP = 0.25, 0.15, 2e-6  # config/hexapod.yaml defaults
 HOME = [H0] * 3 + [L0] * 3
 TIMEOUT = 15.0  # [s] generous bound for events on a busy 2-core machine
 
-FAST = {  # short supervision times so that fault paths resolve quickly
-    "watchdog_timeout": 0.3, "heartbeat_timeout": 0.6, "ack_timeout": 0.1, "max_retries": 3,
+FAST = {  # supervision times short enough for the fault paths to resolve quickly, long enough for a
+    # simulator process of its own on a loaded 2-core machine (stress-ng beside the suite)
+    "watchdog_timeout": 1.0, "heartbeat_timeout": 2.0, "ack_timeout": 0.3, "max_retries": 3,
     "diagnostics_period": 0.2, "reconnect_period": 0.2, "configure_timeout": 10.0,
     "max_target_jump": 0.05,  # these tests send single leg commands far from where the axes stand
 }
@@ -417,7 +418,7 @@ def test_a_few_dropped_statuses_change_nothing(rig):
 
 def test_delay_beyond_the_watchdog_faults(rig):
     r = rig()
-    r.ctl("fault delay seconds=1.0")
+    r.ctl(f"fault delay seconds={2.5 * FAST['watchdog_timeout']:g}")
     assert r.wait_state("fault")
     assert any("watchdog" in f for f in r.node.snapshot()["faults"])
 
@@ -440,7 +441,7 @@ def test_a_reader_held_up_after_an_empty_read_does_not_take_the_statuses_it_has_
         held["calls"] += 1
         if held["calls"] == 1:  # the wait that ends empty, and the thread held up after it
             held["began"] = time.monotonic()
-            time.sleep(3 * FAST["watchdog_timeout"])
+            time.sleep(1.5 * FAST["watchdog_timeout"])
             bus.drained = True
             return FrameArray.empty()
         if held["calls"] == 2:
@@ -452,6 +453,45 @@ def test_a_reader_held_up_after_an_empty_read_does_not_take_the_statuses_it_has_
     assert held["observed_after"] <= held["began"], held
     assert wait_for(lambda: held["calls"] > 20, TIMEOUT)  # the statuses read since
     assert r.state() == "ready" and not r.node.snapshot()["faults"], r.node.snapshot()
+
+
+def test_frames_leave_in_the_order_the_driver_made_them_even_across_threads(rig):
+    """The reader thread latches a fault and makes its e-stop; before it writes it, a recover
+    comes on the executor's thread. The recover's ClearFault must not overtake that e-stop (the
+    controllers would end stopped behind the driver's back, which then reads its own e-stop as
+    one it did not request): the recover waits for the write."""
+    from hexapod_ros.protocol import Function, parse_id
+
+    r = rig(overrides={"watchdog_timeout": 5.0, "heartbeat_timeout": 6.0})
+    backend = r.node.backend
+    bus = backend._bus
+    written: list[str] = []
+    real_write, real_send = bus.send_batch, backend._send
+    held = threading.Event()
+
+    def names(frames):
+        return {Function(parse_id(int(i)).function).name for i in frames.ids}
+
+    def send_batch(frames, timeout=None):
+        written.extend(sorted(names(frames)))
+        return real_write(frames, timeout)
+
+    def send(frames):
+        if threading.current_thread() is backend._reader and "EMERGENCY_STOP" in names(frames) and not held.is_set():
+            held.set()
+            time.sleep(1.0)  # the reader thread descheduled between making the e-stop and writing it
+        return real_send(frames)
+
+    bus.send_batch, backend._send = send_batch, send
+    r.ctl("fault stall axis=v2")
+    r.send([H0 + 0.002] * 3 + [L0 + 0.002] * 3)  # the stall shows once the axis moves
+    assert wait_for(held.is_set, TIMEOUT)
+    r.ctl("clear all")
+    outcome = backend.recover(0, time.monotonic())
+    assert outcome.ok, outcome.message
+    assert "EMERGENCY_STOP" in written and "AXIS_COMMAND" in written[written.index("EMERGENCY_STOP"):], written
+    assert r.wait_state("ready")
+    assert wait_for(lambda: all(a["state"] == "IDLE" for a in r.sim_state()["axes"].values()), TIMEOUT), r.sim_state()
 
 
 def test_malformed_and_unknown_frames_are_counted_and_ignored(rig):

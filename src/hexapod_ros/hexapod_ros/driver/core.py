@@ -306,12 +306,15 @@ class BusDriverCore:
         self.first_unacked[h[latest], a[latest]] = _UNSET
         self.retries[h[latest], a[latest]] = 0
         self.first_unacked[h[newer], a[newer]] = (echo[newer] + 1) % _SEQ
-        # a status that predates our ClearFault still carries the faults it clears
+        # a status that predates our ClearFault still carries the faults it clears. Each status
+        # is judged by its own echo: a read of several rounds (a reader behind a loaded machine)
+        # holds statuses from before the ClearFault beside those after it, and the flag the later
+        # ones clear must not make the earlier ones count
         pending = self.clear_pending[h, a]
         seen_clear = pending & ((last - echo) % _SEQ <= (last - self.clear_seq[h]) % _SEQ)
         self.clear_pending[h[seen_clear], a[seen_clear]] = False
         active = np.array([self.mode[i] != DriverState.INACTIVE for i in h], dtype=bool)
-        judge = active & ~self.clear_pending[h, a]
+        judge = active & (~pending | seen_clear)
         estop_alarm = judge & ((faults & int(Fault.ESTOP)) != 0)
         other = judge & ((faults & int(Fault.STALL | Fault.LIMIT | Fault.RESET | Fault.COMMAND)) != 0)
         moving_modes = np.array([self.mode[i] in (DriverState.READY, DriverState.HOMING) for i in h], dtype=bool)

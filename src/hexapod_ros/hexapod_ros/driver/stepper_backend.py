@@ -51,6 +51,11 @@ class StepperBackend(DriverBackend):
         self.guard = ChannelGuard(config.transport.channel)
         self._lock = threading.RLock()  # around every call into the core
         self._send_lock = threading.Lock()  # around the bus object and its writes
+        # around a core call and the write of its frames: frames leave in the order the core made
+        # them. Without it a reader thread that latched a fault (its e-stop made, not yet written)
+        # could be overtaken by a recover on the executor's thread: the ClearFault first, then the
+        # e-stop, and the controllers stopped behind the driver's back. Taken before the others.
+        self._order = threading.Lock()
         self._bus = None
         self._reader: threading.Thread | None = None
         self._stop = threading.Event()
@@ -119,9 +124,10 @@ class StepperBackend(DriverBackend):
     # -- requests ------------------------------------------------------------------------------
     def _run(self, action) -> Outcome:
         """`action(core)` under the lock; its frames go out; state changes are announced."""
-        with self._lock:
-            outcome = action(self.core)
-        self._send(outcome.frames)
+        with self._order:
+            with self._lock:
+                outcome = action(self.core)
+            self._send(outcome.frames)
         self._announce()
         return Outcome(outcome.ok, outcome.message)
 
@@ -130,9 +136,10 @@ class StepperBackend(DriverBackend):
 
     def command_many(self, commands, now: float) -> list[Outcome]:
         """Every command checked under one lock, their frames in one write, one announcement."""
-        with self._lock:
-            results = [self.core.command_lengths(index, lengths, age, now) for index, lengths, age in commands]
-        self._send(FrameArray.concat([r.frames for r in results if len(r.frames)]))
+        with self._order:
+            with self._lock:
+                results = [self.core.command_lengths(index, lengths, age, now) for index, lengths, age in commands]
+            self._send(FrameArray.concat([r.frames for r in results if len(r.frames)]))
         self._announce()
         return [Outcome(r.ok, r.message) for r in results]
 
@@ -282,16 +289,17 @@ class StepperBackend(DriverBackend):
                     self._observed = read_at
                 continue
             now = time.monotonic()
-            with self._lock:
-                if bad:
-                    self.core.on_bad_lines(bad)
-                decoded = self.core.codec.decode_frames(frames)
-                replies, ready = self.core.on_frames(decoded, now)
-                self._count(frames)
-                measured = [(int(i), *self.core.measured(int(i))) for i in self._due(ready, now)]
-                if not self._alive.is_set() and not self.core.heartbeats_missing():
-                    self._alive.set()
-            self._send(replies)
+            decoded = self.core.codec.decode_frames(frames)  # pure: outside the locks
+            with self._order:
+                with self._lock:
+                    if bad:
+                        self.core.on_bad_lines(bad)
+                    replies, ready = self.core.on_frames(decoded, now)
+                    self._count(frames)
+                    measured = [(int(i), *self.core.measured(int(i))) for i in self._due(ready, now)]
+                    if not self._alive.is_set() and not self.core.heartbeats_missing():
+                        self._alive.set()
+                self._send(replies)
             self._announce()
             for index, lengths, steps in measured:
                 self.listener.on_measured(index, lengths, steps, frames.timestamp)
