@@ -9,8 +9,9 @@
     kinematics, the driver core's step conversion, the SLCAN encoding and the write);
   - `bus`: written -> seen on the bus by another host (the simulator's adapter relays it).
   The other host is a process of its own (`--observe`, a raw TCP SLCAN client in listen-only
-  mode), as a CAN analyser on the bus would be: an observer thread in this process would take
-  the interpreter lock from the nodes it measures (python-can's slcan reads a byte per call).
+  mode), as a CAN analyser on the bus would be, and so is the operator that publishes the
+  pose_cmds and watches the status (`--operate`, as `ros2 topic pub` would be): a thread of
+  either in the bringup's process would take the interpreter lock from the nodes it measures.
   Times are CLOCK_MONOTONIC, one clock for every process of the machine.
 * time to settle for a 10 mm move at the default speed limits: pose_cmd published -> status idle
   (measured pose within tolerance), and the planned move duration beside it.
@@ -85,6 +86,103 @@ def observe(port: int) -> int:
                 armed = None
 
 
+def operate() -> int:
+    """The operator: `K Z` on stdin publishes pose_cmd z = Z [m] (home frame) and prints
+    `pub K t`; every status the pose-command node publishes prints `status t state`."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from geometry_msgs.msg import PoseStamped
+
+    from hexapod_msgs_py.qos import COMMAND_QOS, STATUS_QOS
+
+    rclpy.init()
+    node = rclpy.create_node("bench_operator")
+    pub = node.create_publisher(PoseStamped, "/hexapod/pose_cmd", COMMAND_QOS)
+    node.create_subscription(DiagnosticStatus, "/hexapod/status",
+                             lambda m: print("status", time.monotonic(), m.message.split(":")[0], flush=True),
+                             STATUS_QOS)
+    from rclpy.experimental import EventsExecutor
+
+    executor = EventsExecutor()
+    executor.add_node(node)
+    sel = selectors.DefaultSelector()
+    sel.register(sys.stdin.fileno(), selectors.EVENT_READ)
+    print("ready", flush=True)
+    buffer = b""
+    while True:
+        executor.spin_once(timeout_sec=0.0)
+        if not sel.select(0.002):
+            continue
+        chunk = os.read(sys.stdin.fileno(), 4096)
+        if not chunk:
+            break
+        buffer += chunk
+        *lines, buffer = buffer.split(b"\n")
+        for line in lines:
+            k, z = line.split()
+            msg = PoseStamped()
+            msg.header.frame_id = "hexapod_home"
+            msg.header.stamp = node.get_clock().now().to_msg()
+            msg.pose.position.z = float(z)
+            msg.pose.orientation.w = 1.0
+            t0 = time.monotonic()
+            pub.publish(msg)
+            print("pub", int(k), t0, flush=True)
+    executor.shutdown()
+    node.destroy_node()
+    rclpy.shutdown()
+    return 0
+
+
+class Operator:
+    """The `--operate` process: pose_cmds out, publish times and statuses back."""
+
+    def __init__(self) -> None:
+        self.proc = subprocess.Popen([sys.executable, __file__, "--operate"], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, text=True)
+        if self.proc.stdout.readline().strip() != "ready":
+            raise RuntimeError("the operator did not start")
+        self.published: dict[int, float] = {}
+        self.states: list[tuple[float, str]] = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            kind, *rest = line.split()
+            if kind == "pub":
+                self.published[int(rest[0])] = float(rest[1])
+            elif kind == "status":
+                self.states.append((float(rest[0]), rest[1]))
+
+    def publish(self, move: int, z: float, timeout: float = 10.0) -> float:
+        self.proc.stdin.write(f"{move} {z}\n")
+        self.proc.stdin.flush()
+        end = time.monotonic() + timeout
+        while move not in self.published and time.monotonic() < end:
+            time.sleep(0.001)
+        return self.published[move]
+
+    def wait_idle(self, since: float, timeout: float) -> float | None:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            states = list(self.states)
+            moving = [t for t, s in states if t >= since and s == "moving"]
+            idle = [t for t, s in states if moving and t > moving[0] and s == "idle"]
+            if idle:
+                return idle[0]
+            time.sleep(0.005)
+        return None
+
+    def stop(self) -> None:
+        self.proc.stdin.close()
+        try:
+            self.proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
+
 class Observer:
     """The `--observe` process, armed per move."""
 
@@ -125,14 +223,12 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--moves", type=int, default=50)
     parser.add_argument("--observe", type=int, metavar="PORT", help=argparse.SUPPRESS)
+    parser.add_argument("--operate", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.observe is not None:
         return observe(args.observe)
-    import rclpy
-    from diagnostic_msgs.msg import DiagnosticStatus
-    from geometry_msgs.msg import PoseStamped
-
-    from hexapod_msgs_py.qos import COMMAND_QOS, STATUS_QOS
+    if args.operate:
+        return operate()
     from hexapod_ros.motion.trajectory import plan_straight_move
     from hexapod_ros.nodes.bringup import BringupOptions, HexapodBringup
 
@@ -141,7 +237,7 @@ def main() -> int:
     url = f"socket://127.0.0.1:{port}"
     bringup = HexapodBringup(BringupOptions(sim=False, record=False, driver_overrides={
         "transport.interface": "slcan", "transport.channel": url, "hexapod_id": 1}))
-    observer = None
+    observer = operator = None
     current = {"move": -1}
     callback_at: dict[int, float] = {}
     written_at: dict[int, float] = {}
@@ -163,54 +259,28 @@ def main() -> int:
                 written_at[current["move"]] = time.monotonic()
 
         pose_node._on_pose_cmd, backend._send = timed_on_pose_cmd, timed_send
-
-        ctx = bringup.context
-        node = rclpy.create_node("bench_operator", context=ctx)
-        ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
-        ex.add_node(node)
-        pub = node.create_publisher(PoseStamped, "/hexapod/pose_cmd", COMMAND_QOS)
-        states: list[tuple[float, str]] = []
-        node.create_subscription(DiagnosticStatus, "/hexapod/status",
-                                 lambda m: states.append((time.monotonic(), m.message.split(":")[0])), STATUS_QOS)
-        deadline = time.monotonic() + 20
-        while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
-            ex.spin_once(timeout_sec=0.05)
-
-        def publish(z: float) -> float:
-            msg = PoseStamped()
-            msg.header.frame_id = "hexapod_home"
-            msg.header.stamp = node.get_clock().now().to_msg()
-            msg.pose.position.z = z
-            msg.pose.orientation.w = 1.0
-            t0 = time.monotonic()
-            pub.publish(msg)
-            return t0
-
-        def wait_idle(since: float, timeout: float) -> float | None:
-            end = time.monotonic() + timeout
-            while time.monotonic() < end:
-                ex.spin_once(timeout_sec=0.01)
-                moving = [t for t, s in states if t >= since and s == "moving"]
-                idle = [t for t, s in states if moving and t > moving[0] and s == "idle"]
-                if idle:
-                    return idle[0]
-            return None
+        operator = Operator()
+        deadline = time.monotonic() + 30
+        while pose_node.count_publishers("/hexapod/pose_cmd") == 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(1.0)  # discovery both ways (the operator's reader of the status as well)
 
         published_at: dict[int, float] = {}
         for k in range(args.moves):
             time.sleep(0.3)  # the previous move's last frames are through the observer
             current["move"] = k
             observer.arm(k)
-            published_at[k] = publish(0.0002 * ((k % 2) + 1))
-            wait_idle(published_at[k], 10)
+            published_at[k] = operator.publish(k, 0.0002 * ((k % 2) + 1))
+            operator.wait_idle(published_at[k], 10)
         moves = [k for k in published_at if k in observer.seen and k in callback_at and k in written_at]
         # settle: home (z = 0) -> 10 mm
         current["move"] = -2
-        t0 = publish(0.0)
-        wait_idle(t0, 10)
+        t0 = operator.publish(-2, 0.0)
+        operator.wait_idle(t0, 10)
         time.sleep(0.3)
-        t0 = publish(0.010)
-        t_idle = wait_idle(t0, 20)
+        current["move"] = -3
+        t0 = operator.publish(-3, 0.010)
+        t_idle = operator.wait_idle(t0, 20)
         cfg = pose_node.config
         duration = plan_straight_move(np.zeros(6), [0, 0, 0.010, 0, 0, 0], cfg.motion_limits).duration
         print(json.dumps({
@@ -224,13 +294,13 @@ def main() -> int:
             "settle_10mm_move_s": None if t_idle is None else t_idle - t0,
             "planned_10mm_move_duration_s": duration,
             "limits": {"linear_speed_m_s": cfg.max_linear_speed, "linear_acceleration_m_s2": cfg.max_linear_acceleration},
-            "transport": "slcan over socket://127.0.0.1 to the simulator process; observer: another TCP host",
+            "transport": "slcan over socket://127.0.0.1 to the simulator process; observer: another TCP host; "
+                         "operator: a process of its own",
         }, indent=2))
-        ex.shutdown()
-        node.destroy_node()
     finally:
-        if observer is not None:
-            observer.stop()
+        for helper in (operator, observer):
+            if helper is not None:
+                helper.stop()
         bringup.shutdown()
         sim.stop()
     return 0

@@ -277,12 +277,12 @@ class SlcanServer:
             self._write(endpoint, host, replies)
         if not len(frames):
             return
-        endpoint.bus.receive(frames, time.monotonic())
         others = [h for h in endpoint.hosts if h is not host and h.channel.is_open]
-        if others:  # the other hosts on the bus see the frames too
+        if others:  # the other hosts on the bus see the frames too, as the controllers do: first
             raw = format_frames(frames)
             for other in others:
                 self._write(endpoint, other, raw)
+        endpoint.bus.receive(frames, time.monotonic())
 
     def _write(self, endpoint: _Endpoint, host: _Host, data: bytes) -> None:
         """Write to a host; watch its descriptor for writability while output waits."""
