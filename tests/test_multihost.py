@@ -164,13 +164,12 @@ def network():
         {n: c["tx_packets"] for n, c in before.items() if n in after}, (before, after)
 
 
-# Known open defect, reported rather than hidden. One cause of the restore fault is fixed (a
-# publish towards the cut host blocked the sector for seconds: asynchronous publication now, 3 of 3
-# runs green); in one CI run since, the cut host's drivers faulted on their own watchdog after the
-# restore ("no status within the watchdog (1.0 s); heartbeat lost": the sector's bus reads
-# stalled), not yet explained. Reach, the cut, `lost` within 2 s and the re-fit hold in every run.
-@pytest.mark.xfail(strict=False, reason="intermittent: after a restore the cut host's drivers may fault on their "
-                   "watchdog instead of being re-integrated")
+# The restore fault once carried here as a known intermittent defect (the cut host's drivers
+# faulted on their own watchdog after the link came back) had two causes, both fixed: a publish
+# towards the cut host blocked the sector for seconds (asynchronous publication now), and a reader
+# thread held up after an empty read vouched for the bus up to when it ran again, so the statuses
+# that came meanwhile, still unread, read as silence (driver/stepper_backend.py, `observed`;
+# tests/test_driver_node.py reproduces it deterministically).
 def test_the_surface_over_hosts_survives_a_cut_and_a_killed_host(network, processes, tmp_path):
     from hexapod_ros.nodes.surface_manager_node import build_model
     from hexapod_ros.surface.deployment import simulated
