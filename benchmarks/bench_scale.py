@@ -15,7 +15,9 @@ only. Per host: DDS traffic (bytes/s each way on its veth over the sweep), CPU (
 user+system time over the sweep, in cores), and what it carries (masters, buses, frames/s on its
 buses, late control steps). The discovery time is from the hosts' start to every master heard of
 by the manager (the manager starts with them); the sweep's rows say whether every master reached
-each elevation and how long it took.
+each elevation and how long it took. --record-host: a recorder host of its own as well (the
+recorder role, `surface host --record`), and its bag read back after the run by the `mcap`
+library (messages, topics, rosbag2's metadata against the files, every master's joint_states).
 """
 from __future__ import annotations
 
@@ -80,7 +82,8 @@ def _tree(pid: int) -> list[int]:
     return [pid, *descendants(pid)]
 
 
-def netns_run(diameter: float, sector_hosts: int, rate: float, elevations: list[float]) -> dict:
+def netns_run(diameter: float, sector_hosts: int, rate: float, elevations: list[float],
+              recorder: bool = False) -> dict:
     from hexapod_ros.child_process import start_child, stop_process
     from hexapod_ros.deploy import netns
     from hexapod_ros.nodes.surface_manager_node import build_model
@@ -90,14 +93,16 @@ def netns_run(diameter: float, sector_hosts: int, rate: float, elevations: list[
     if why:
         return {"skipped": why}
     model, _ = build_model(diameter=diameter)
-    names = ["control"] + [f"sector-{i}" for i in range(sector_hosts)]
+    names = ["control"] + [f"sector-{i}" for i in range(sector_hosts)] + (["recorder"] if recorder else [])
     work = Path(tempfile.mkdtemp(prefix="hexapod-scale-"))
     base = simulated(model.n_masters, work / "links", control_rate=rate, sectors=sector_hosts,
                      simulators=sector_hosts)
     placement = {s.name: f"sector-{i}" for i, s in enumerate(base.sectors)}
     placement.update({s.name: f"sector-{i}" for i, s in enumerate(base.simulators)})
     net = netns.PrivateNetwork(names, subnet="10.78.0").create()
-    deployment = base.placed(placement, addresses={h.name: h.address for h in net.hosts.values()})
+    deployment = base.placed(placement, addresses={h.name: h.address for h in net.hosts.values()},
+                             roles={"recorder": ("recorder",)} if recorder else None)
+    bag = work / "bag"
     from dataclasses import replace
     deployment = replace(deployment, diameter=diameter)
     path = work / "deployment.yaml"
@@ -106,12 +111,15 @@ def netns_run(diameter: float, sector_hosts: int, rate: float, elevations: list[
     cli = [sys.executable, "-m", "hexapod_ros.cli.main", "surface"]
     hosts, manager = {}, None
     result = {"diameter_m": diameter, "masters": model.n_masters, "control_rate_hz": rate,
-              "sector_hosts": sector_hosts, "buses": len(deployment.buses)}
+              "sector_hosts": sector_hosts, "buses": len(deployment.buses), "recorder_host": recorder}
+    wall_start = wall_sweep = time.time()
     before_real = netns.real_interfaces()
     try:
         t0 = time.monotonic()
-        for name in names[1:]:
-            hosts[name] = start_child(net.exec_args(name, [*cli, "host", "--deployment", str(path), "--host", name]),
+        for name in names[1:]:  # the recorder (last in names) records from the others' start
+            extra = ["--record", str(bag)] if name == "recorder" else []
+            hosts[name] = start_child(net.exec_args(name, [*cli, "host", "--deployment", str(path), "--host", name,
+                                                           *extra]),
                                       env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         manager = start_child(net.exec_args("control", [*cli, "manager", "--deployment", str(path), "--elevations",
                                                         *[str(e) for e in elevations], "--settle-timeout", "300"]),
@@ -131,6 +139,7 @@ def netns_run(diameter: float, sector_hosts: int, rate: float, elevations: list[
                 counters0 = {n: net.counters(n) for n in names}
                 cpu0 = {n: _cpu(_tree(hosts[n].pid)) for n in hosts}
                 cpu0["control"] = _cpu([manager.pid])
+                wall_sweep = time.time()
         out = manager.stdout.read()
         manager.wait(60)
         elapsed = time.monotonic() - (started or t0)
@@ -162,9 +171,19 @@ def netns_run(diameter: float, sector_hosts: int, rate: float, elevations: list[
     finally:
         if manager is not None:
             stop_process(manager)
-        for proc in hosts.values():
+        for proc in hosts.values():  # the recorder last (it closes the bag)
             stop_process(proc, timeout=30.0)
         net.delete()
+    if recorder:
+        from soak_surface import _bag_check
+
+        try:
+            check = _bag_check(bag, wall_sweep, time.time())
+        except Exception as exc:  # the figure is whether the bag is complete: say why not
+            check = {"readable": False, "error": f"{type(exc).__name__}: {exc}"}
+        masters_recorded = check.get("joint_states_topics", 0)
+        result["bag"] = {**check, "every_master_recorded": masters_recorded == model.n_masters,
+                         "recorded_from_wall_s": wall_start}
     after_real = netns.real_interfaces()
     result["real_interface_tx_packets_delta"] = {n: after_real[n]["tx_packets"] - c["tx_packets"]
                                                  for n, c in before_real.items() if n in after_real}
@@ -178,6 +197,8 @@ def main() -> int:
     parser.add_argument("--netns", nargs="*", default=[], metavar="D:HOSTS:RATE")
     parser.add_argument("--elevations", type=float, nargs="+", default=[30.0, 60.0])
     parser.add_argument("--skip-manager", action="store_true")
+    parser.add_argument("--record-host", action="store_true",
+                        help="with --netns: a recorder host of its own records every topic; the bag is read back")
     args = parser.parse_args()
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     out = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version()}, "manager": [], "netns": []}
@@ -185,7 +206,7 @@ def main() -> int:
         out["manager"] = [manager_figures(d, args.repeats) for d in args.diameters]
     for spec in args.netns:
         d, hosts, rate = spec.split(":")
-        out["netns"].append(netns_run(float(d), int(hosts), float(rate), args.elevations))
+        out["netns"].append(netns_run(float(d), int(hosts), float(rate), args.elevations, args.record_host))
     print(json.dumps(out, indent=1))
     return 0
 
