@@ -38,7 +38,8 @@ TIMEOUT = 15.0  # [s] generous bound for events on a busy 2-core machine
 
 FAST = {  # supervision times short enough for the fault paths to resolve quickly, long enough for a
     # simulator process of its own on a loaded 2-core machine (stress-ng beside the suite)
-    "watchdog_timeout": 1.0, "heartbeat_timeout": 2.0, "ack_timeout": 0.3, "max_retries": 3,
+    # (ack_timeout x max_retries beyond the watchdog: total silence trips the watchdog first)
+    "watchdog_timeout": 1.0, "heartbeat_timeout": 2.0, "ack_timeout": 0.4, "max_retries": 3,
     "diagnostics_period": 0.2, "reconnect_period": 0.2, "configure_timeout": 10.0,
     "max_target_jump": 0.05,  # these tests send single leg commands far from where the axes stand
 }

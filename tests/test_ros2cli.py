@@ -103,7 +103,7 @@ def test_launched_nodes_stop_cleanly_on_sigint_and_sigterm(kit, workspace, tmp_p
                                      env=_launch_env(kit), text=True)
         assert wait_for(lambda: "configured:" in log.read_text() and "ready:" in log.read_text(), 90), \
             log.read_text()[-3000:]
-        # the driver active (the launch file's event handler activated it)
+        # the driver active (it configures and activates itself: autostart)
         assert wait_for(lambda: _sim_enabled(tmp_path / "ctl.sock"), 60), log.read_text()[-2000:]
         node_pids = [int(p) for p in re.findall(r"process started with pid \[(\d+)\]", log.read_text())]
         assert len(node_pids) == 2
