@@ -232,7 +232,9 @@ def publish_readme_pose(operator, timeout: float = 30.0) -> list[float]:
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
     readme = (REPO_ROOT / "README.md").read_text()
-    match = re.search(r'^ros2 topic pub --once /hexapod/pose_cmd (?:-w \d+ )?geometry_msgs/msg/PoseStamped "(\{.*\})"$', readme, re.M)
+    # the line's options (-w N, --keep-alive S) are ros2 topic pub's business: the message is the test's
+    match = re.search(r'^ros2 topic pub --once /hexapod/pose_cmd (?:(?:-w \d+|--keep-alive [\d.]+) )*'
+                      r'geometry_msgs/msg/PoseStamped "(\{.*\})"$', readme, re.M)
     assert match, "the README shows no ros2 topic pub line for /hexapod/pose_cmd"
     fields = yaml.safe_load(match.group(1))
     assert fields["header"]["frame_id"] == "hexapod_home"
