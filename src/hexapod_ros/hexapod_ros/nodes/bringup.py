@@ -126,10 +126,6 @@ class HexapodBringup:
             # everything of this hexapod and the diagnostics, as `ros2 bag record` with a regex
             ns = o.namespace.rstrip("/")
             self.recorder = RecorderNode(self.bag_dir, regex=f"^({ns}/|/diagnostics$)", context=self.context)
-            # pose commands often come from one-shot publishers (ros2 topic pub --once, pub-pose)
-            from hexapod_msgs_py.qos import COMMAND_QOS
-
-            self.recorder.expect(f"{ns}/{Topics.POSE_CMD}", "geometry_msgs/msg/PoseStamped", COMMAND_QOS)
         self.driver = DriverNode(namespace=o.namespace, overrides=overrides, config_file=o.driver_config,
                                  context=self.context)
         params = []
@@ -138,6 +134,16 @@ class HexapodBringup:
         if o.pose_command_config:
             params.append(Parameter("pose_command_config", value=str(o.pose_command_config)))
         self.pose_command = PoseCommandNode(namespace=o.namespace, context=self.context, parameter_overrides=params)
+        if self.recorder is not None:
+            # pose commands often come from one-shot publishers (ros2 topic pub --once, pub-pose):
+            # the recorder subscribes at once rather than when discovery shows the topic, and after
+            # the pose-command node, so that its reader is announced second. A `--once` publisher
+            # (it waits for one matched reader) that matched the recorder's first published
+            # before it knew the pose-command node's, which then never got the pose (volatile).
+            from hexapod_msgs_py.qos import COMMAND_QOS
+
+            ns = o.namespace.rstrip("/")
+            self.recorder.expect(f"{ns}/{Topics.POSE_CMD}", "geometry_msgs/msg/PoseStamped", COMMAND_QOS)
         try:
             ensure_unique([self.driver, self.pose_command], o.unique_timeout)
         except DuplicateNode as exc:
