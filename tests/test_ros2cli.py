@@ -113,8 +113,9 @@ def test_launched_nodes_stop_cleanly_on_sigint_and_sigterm(kit, workspace, tmp_p
             os.kill(pid, sig)
         assert wait_for(lambda: len(re.findall(r"process (has finished cleanly|has died)", log.read_text())) >= 2, 60), \
             log.read_text()[-3000:]
-        if sig != signal.SIGINT:
-            launch.send_signal(signal.SIGINT)
+        # with both nodes gone the launch has nothing left and ends by itself (it holds no ROS
+        # entity of its own): a SIGINT sent now would hit its own exit (a KeyboardInterrupt in
+        # its atexit logging shutdown, seen in CI), so none is sent
         assert launch.wait(60) is not None
         text = log.read_text()
         exits = re.findall(r"\[(\w+)-\d+\]: process (has finished cleanly|has died)[^\n]*", text)
