@@ -134,17 +134,40 @@ def operate() -> int:
     return 0
 
 
-class Operator:
+class _Helper:
+    """A helper process of this script (`--operate`, `--observe`): lines in on stdin, lines out
+    on stdout read by a thread; it says "ready" once it serves and ends when its stdin closes."""
+
+    def __init__(self, *mode: str) -> None:
+        self.proc = subprocess.Popen([sys.executable, __file__, *mode], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, text=True)
+        if self.proc.stdout.readline().strip() != "ready":
+            raise RuntimeError(f"the {mode[0]} helper did not start")
+        self._reader = threading.Thread(target=self._read, daemon=True)
+
+    def _read(self) -> None:
+        raise NotImplementedError
+
+    def send(self, line: str) -> None:
+        self.proc.stdin.write(line + "\n")
+        self.proc.stdin.flush()
+
+    def stop(self) -> None:
+        self.proc.stdin.close()
+        try:
+            self.proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
+
+class Operator(_Helper):
     """The `--operate` process: pose_cmds out, publish times and statuses back."""
 
     def __init__(self) -> None:
-        self.proc = subprocess.Popen([sys.executable, __file__, "--operate"], stdin=subprocess.PIPE,
-                                     stdout=subprocess.PIPE, text=True)
-        if self.proc.stdout.readline().strip() != "ready":
-            raise RuntimeError("the operator did not start")
+        super().__init__("--operate")
         self.published: dict[int, float] = {}
         self.states: list[tuple[float, str]] = []
-        self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
 
     def _read(self) -> None:
@@ -156,8 +179,7 @@ class Operator:
                 self.states.append((float(rest[0]), rest[1]))
 
     def publish(self, move: int, z: float, timeout: float = 10.0) -> float:
-        self.proc.stdin.write(f"{move} {z}\n")
-        self.proc.stdin.flush()
+        self.send(f"{move} {z}")
         end = time.monotonic() + timeout
         while move not in self.published and time.monotonic() < end:
             time.sleep(0.001)
@@ -174,25 +196,13 @@ class Operator:
             time.sleep(0.005)
         return None
 
-    def stop(self) -> None:
-        self.proc.stdin.close()
-        try:
-            self.proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
 
-
-class Observer:
+class Observer(_Helper):
     """The `--observe` process, armed per move."""
 
     def __init__(self, port: int) -> None:
-        self.proc = subprocess.Popen([sys.executable, __file__, "--observe", str(port)], stdin=subprocess.PIPE,
-                                     stdout=subprocess.PIPE, text=True)
-        if self.proc.stdout.readline().strip() != "ready":
-            raise RuntimeError("the observer did not start")
+        super().__init__("--observe", str(port))
         self.seen: dict[int, float] = {}
-        self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
 
     def _read(self) -> None:
@@ -201,16 +211,7 @@ class Observer:
             self.seen[int(k)] = float(t)
 
     def arm(self, move: int) -> None:
-        self.proc.stdin.write(f"{move}\n")
-        self.proc.stdin.flush()
-
-    def stop(self) -> None:
-        self.proc.stdin.close()
-        try:
-            self.proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
+        self.send(str(move))
 
 
 def stats(values) -> dict:
