@@ -29,6 +29,36 @@ def ros_env(**extra: str) -> dict[str, str]:
     return env
 
 
+class Spinner:
+    """Spins nodes in a background thread until stopped. The thread ends before the executor
+    shuts down: rclpy's `Executor.shutdown` does not wait for a callback in flight on another
+    thread, which then fails on the destroyed guard condition (an AttributeError in the thread)."""
+
+    def __init__(self, context, *nodes) -> None:
+        import threading
+
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.executor = SingleThreadedExecutor(context=context)
+        for node in nodes:
+            self.executor.add_node(node)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def add(self, node) -> None:
+        self.executor.add_node(node)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=10)
+        self.executor.shutdown(timeout_sec=1)
+
+
 class Processes:
     """Starts child processes and stops every one of them by its pid at teardown."""
 

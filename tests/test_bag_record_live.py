@@ -7,12 +7,11 @@ compared with what was published.
 from __future__ import annotations
 
 import signal
-import threading
 from pathlib import Path
 
 import pytest
 import yaml
-from helpers import wait_for
+from helpers import Spinner, wait_for
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
@@ -24,7 +23,6 @@ pytestmark = pytest.mark.ros
 import rclpy  # noqa: E402  (a missing rclpy fails the suite, never skips it)
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
 from geometry_msgs.msg import PoseStamped  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
@@ -122,30 +120,6 @@ def rosbags_value_key(m) -> tuple:
     if hasattr(m, "status"):
         return tuple((int(s.level), s.name, s.message) for s in m.status)
     return (m.message, tuple((kv.key, kv.value) for kv in m.values))
-
-
-class Spinner:
-    """Spins nodes in a background thread until stopped (always stopped by the test's finally)."""
-
-    def __init__(self, context, *nodes) -> None:
-        self.executor = SingleThreadedExecutor(context=context)
-        for node in nodes:
-            self.executor.add_node(node)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def add(self, node) -> None:
-        self.executor.add_node(node)
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            self.executor.spin_once(timeout_sec=0.05)
-
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=10)
-        self.executor.shutdown(timeout_sec=1)
 
 
 def test_in_process_recorder_records_suite_topics_with_values_times_and_qos(rclpy_context, tmp_path):

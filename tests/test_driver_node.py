@@ -15,7 +15,7 @@ import time
 import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from helpers import wait_for
+from helpers import Spinner, wait_for
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from rclpy.executors import SingleThreadedExecutor
@@ -81,11 +81,7 @@ class Rig:
         self.clients = {name: self.probe.create_client(kind, f"{NS}/driver/{name}")
                         for name, kind in (("home", Trigger), ("stop", Trigger), ("recover", Trigger),
                                            ("enable", SetBool))}
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.node)
-        self.executor.add_node(self.probe)
-        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
-        self.thread.start()
+        self.spinner = Spinner(context, self.node, self.probe)
         if start:
             assert self.node.trigger_configure() == TransitionCallbackReturn.SUCCESS
             assert self.node.trigger_activate() == TransitionCallbackReturn.SUCCESS
@@ -114,8 +110,7 @@ class Rig:
         try:
             self.node.stop_io()
         finally:
-            self.executor.shutdown(timeout_sec=5)
-            self.thread.join(timeout=5)
+            self.spinner.stop()
             self.node.destroy_node()
             self.probe.destroy_node()
 
@@ -615,11 +610,7 @@ def test_two_hexapods_share_one_simulated_bus_over_tcp(processes, tmp_path, rclp
     probe = rclpy.create_node("probe_two", context=rclpy_context)
     pubs = {h: probe.create_publisher(JointState, f"/m{h}/leg_cmd", COMMAND_QOS) for h in (1, 2)}
     stop_m1 = probe.create_client(Trigger, "/m1/driver/stop")
-    executor = SingleThreadedExecutor(context=rclpy_context)
-    for n in (*nodes, probe):
-        executor.add_node(n)
-    thread = threading.Thread(target=executor.spin, daemon=True)
-    thread.start()
+    spinner = Spinner(rclpy_context, *nodes, probe)
 
     def state(h):
         return json.loads(send_control(control, f"state hexapod={h}")[3:])["axes"]
@@ -648,8 +639,7 @@ def test_two_hexapods_share_one_simulated_bus_over_tcp(processes, tmp_path, rclp
     finally:
         for n in nodes:
             n.stop_io()
-        executor.shutdown(timeout_sec=5)
-        thread.join(timeout=5)
+        spinner.stop()
         for n in (*nodes, probe):
             n.destroy_node()
 
