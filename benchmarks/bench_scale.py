@@ -133,9 +133,10 @@ def netns_run(diameter: float, sector_hosts: int, rate: float, elevations: list[
             if not line:
                 break
             lines.append(line.strip())
-            if "masters up after" in line and started is None:
+            if "masters up after" in line:
+                result["discovery_s"] = time.monotonic() - t0
+            if "elevations starts" in line and started is None:  # after the recorder subscribed, if any
                 started = time.monotonic()
-                result["discovery_s"] = started - t0
                 counters0 = {n: net.counters(n) for n in names}
                 cpu0 = {n: _cpu(_tree(hosts[n].pid)) for n in hosts}
                 cpu0["control"] = _cpu([manager.pid])
@@ -152,6 +153,7 @@ def netns_run(diameter: float, sector_hosts: int, rate: float, elevations: list[
                 n: {"tx_bytes_per_s": (counters1[n]["tx_bytes"] - counters0[n]["tx_bytes"]) / elapsed,
                     "rx_bytes_per_s": (counters1[n]["rx_bytes"] - counters0[n]["rx_bytes"]) / elapsed,
                     "cpu_cores": (cpu1[n] - cpu0[n]) / elapsed if n != "control" else None,
+                    "udp_rcvbuf_errors": counters1[n]["udp_rcvbuf_errors"] - counters0[n]["udp_rcvbuf_errors"],
                     "masters": sum(len(deployment.masters_of(s)) for s in deployment.on_host(n)["sectors"]),
                     "buses": sum(len(deployment.buses_of(s)) for s in deployment.on_host(n)["sectors"])}
                 for n in names}
@@ -161,7 +163,8 @@ def netns_run(diameter: float, sector_hosts: int, rate: float, elevations: list[
             sweep = {"error": " | ".join(lines[-3:])}
         result["rows"] = [{k: r.get(k) for k in ("elevation_deg", "all_reached", "cycle_s", "rms_after")}
                           for r in sweep.get("rows", [])]
-        for key in ("control_steps", "late_steps", "step_time_max_s", "bus_frames_per_second_peak",
+        for key in ("recorder_subscribed_s", "recorded_topics", "control_steps", "late_steps", "step_time_max_s",
+                    "bus_frames_per_second_peak",
                     "bus_utilisation_peak", "per_sector", "error"):
             if key in sweep:
                 result[key] = sweep[key]
@@ -181,7 +184,7 @@ def netns_run(diameter: float, sector_hosts: int, rate: float, elevations: list[
             check = _bag_check(bag, wall_sweep, time.time())
         except Exception as exc:  # the figure is whether the bag is complete: say why not
             check = {"readable": False, "error": f"{type(exc).__name__}: {exc}"}
-        masters_recorded = check.get("joint_states_topics", 0)
+        masters_recorded = check.get("joint_states_topics_recorded", 0)
         result["bag"] = {**check, "every_master_recorded": masters_recorded == model.n_masters,
                          "recorded_from_wall_s": wall_start}
     after_real = netns.real_interfaces()

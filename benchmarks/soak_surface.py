@@ -103,10 +103,12 @@ def _bag_check(bag: Path, start: float, end: float) -> dict:
     gaps = sorted(worst.values())
     return {"readable": True, "messages": sum(counts.values()), "topics": len(counts),
             "metadata_message_count": meta["message_count"],
-            "metadata_matches_files": listed == {k: v for k, v in counts.items() if k in listed} and
+            # metadata.yaml lists every topic subscribed, those that got no message with count 0
+            "metadata_matches_files": {k: v for k, v in listed.items() if v} == counts and
             meta["message_count"] == sum(counts.values()),
             "elevation_messages": counts.get("/surface/elevation", 0),
-            "joint_states_topics": len(worst),
+            "joint_states_topics": len(worst),  # with two or more messages between start and end
+            "joint_states_topics_recorded": sum(1 for k in counts if k.endswith("/joint_states")),
             "joint_states_gap_max_s": gaps[-1] if gaps else None,
             "joint_states_gap_p99_s": gaps[int(0.99 * (len(gaps) - 1))] if gaps else None}
 

@@ -35,6 +35,12 @@ def _ip(*args: str, check: bool = True) -> str:
     return proc.stdout
 
 
+def _udp_stats(snmp: str) -> dict[str, int]:
+    """The `Udp:` counters of a /proc/net/snmp text (a header line of names, a line of values)."""
+    rows = [line.split()[1:] for line in snmp.splitlines() if line.startswith("Udp:")]
+    return dict(zip(rows[0], map(int, rows[1]))) if len(rows) >= 2 else {}
+
+
 def unavailable() -> str | None:
     """Why namespaces cannot be made here (None: they can): no iproute2, not root, or the kernel
     refused `ip netns add`."""
@@ -146,8 +152,12 @@ class PrivateNetwork:
         """The host's interface counters: tx/rx packets and bytes."""
         data = json.loads(_ip("-n", self.hosts[host].netns, "-s", "-j", "link", "show", "dev", "eth0"))
         stats = data[0]["stats64"]
+        udp = _udp_stats(_ip("netns", "exec", self.hosts[host].netns, "cat", "/proc/net/snmp"))
         return {"tx_packets": stats["tx"]["packets"], "rx_packets": stats["rx"]["packets"],
-                "tx_bytes": stats["tx"]["bytes"], "rx_bytes": stats["rx"]["bytes"]}
+                "tx_bytes": stats["tx"]["bytes"], "rx_bytes": stats["rx"]["bytes"],
+                # datagrams the kernel dropped because a socket's receive buffer was full (a reader
+                # too slow for its traffic: what DDS's reliable protocol must then repair)
+                "udp_rcvbuf_errors": udp.get("RcvbufErrors", 0)}
 
     @staticmethod
     def dds_env(base: dict[str, str], domain_id: int) -> dict[str, str]:

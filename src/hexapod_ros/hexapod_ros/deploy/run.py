@@ -20,7 +20,7 @@ import yaml
 from hexapod_ros.child_process import start_child, stop_process
 from hexapod_ros.config_loading import default_config_path
 from hexapod_ros.deploy.host import HostProcesses
-from hexapod_ros.surface.deployment import Deployment, simulated
+from hexapod_ros.surface.deployment import RECORDER, Deployment, simulated
 
 DEFAULT_ELEVATIONS = (15.0, 30.0, 45.0, 60.0, 75.0, 90.0)
 
@@ -88,7 +88,7 @@ def run_manager(deployment_file: str, elevations=None, settle_timeout: float = 1
     from hexapod_ros.config_loading import ConfigError
     from hexapod_ros.nodes.spinning import StopFlag, run_nodes
     from hexapod_ros.nodes.surface_manager_node import SurfaceManagerNode, build_model
-    from hexapod_ros.nodes.surface_sweep import SweepSession
+    from hexapod_ros.nodes.surface_sweep import RECORD_ALL, SweepSession
 
     try:
         deployment = Deployment.from_yaml(deployment_file)
@@ -119,6 +119,12 @@ def run_manager(deployment_file: str, elevations=None, settle_timeout: float = 1
         t0 = time.monotonic()
         result["masters_up_s"] = session.wait_for_masters(startup_timeout)
         log(f"{model.n_masters} masters up after {time.monotonic() - t0:.1f} s")
+        if deployment.hosts_with(RECORDER):
+            # as `surface run` does: the sweep waits until the recorder host (started with the
+            # others, `surface host --record`) subscribed to every topic, or its bag misses the
+            # first masters' moves (measured: 162 masters, ~1300 topics, 25 s across hosts)
+            result.update(session.wait_for_recorder(RECORD_ALL, startup_timeout))
+        log(f"sweep of {len(elevations)} elevations starts")
         sweep(session, elevations, settle_timeout, result, log)
     except Interrupted:
         print("surface manager: stopped", file=sys.stderr)

@@ -225,5 +225,17 @@ class SweepSession:
                 "bus_utilisation_peak": self.m.load_peak, "bus_frames_per_second_peak": self.m.frames_per_second_peak,
                 "bus_planned_worst_case": {b: r.get("planned_worst_case_utilisation") for b, r in self.m.loads.items()}}
 
-    def close(self) -> None:
+    def close(self, ack_timeout: float = 3.0) -> None:
+        """Stop the nodes, once the sweep's and the manager's reliable samples were acknowledged
+        by their readers (at most `ack_timeout` [s] in all): a datagram a loaded reader dropped is
+        repaired only at the writer's next heartbeat, and a writer destroyed before that loses the
+        sample for good (measured: a recorder host's bag without the sweep's last elevation)."""
+        from rclpy.duration import Duration
+
+        deadline = time.monotonic() + ack_timeout
+        for node in (self.probe, self.manager) if self.context.ok() else ():
+            for publisher in node.publishers:
+                left = deadline - time.monotonic()
+                if left <= 0 or not publisher.wait_for_all_acked(Duration(seconds=left)):
+                    break
         stop_nodes([self.manager, self.markers, self.probe], self.executor, self.context)
