@@ -83,7 +83,7 @@ def _tree(pid: int) -> list[int]:
 
 
 def netns_run(diameter: float, sector_hosts: int, rate: float, elevations: list[float],
-              recorder: bool = False) -> dict:
+              recorder: bool = False, startup_timeout: float = 300.0) -> dict:
     from hexapod_ros.child_process import start_child, stop_process
     from hexapod_ros.deploy import netns
     from hexapod_ros.nodes.surface_manager_node import build_model
@@ -111,7 +111,8 @@ def netns_run(diameter: float, sector_hosts: int, rate: float, elevations: list[
     cli = [sys.executable, "-m", "hexapod_ros.cli.main", "surface"]
     hosts, manager = {}, None
     result = {"diameter_m": diameter, "masters": model.n_masters, "control_rate_hz": rate,
-              "sector_hosts": sector_hosts, "buses": len(deployment.buses), "recorder_host": recorder}
+              "sector_hosts": sector_hosts, "buses": len(deployment.buses), "recorder_host": recorder,
+              "logs": str(work / "logs")}  # each host's processes' stderr, kept after the run
     wall_start = wall_sweep = time.time()
     before_real = netns.real_interfaces()
     try:
@@ -119,10 +120,11 @@ def netns_run(diameter: float, sector_hosts: int, rate: float, elevations: list[
         for name in names[1:]:  # the recorder (last in names) records from the others' start
             extra = ["--record", str(bag)] if name == "recorder" else []
             hosts[name] = start_child(net.exec_args(name, [*cli, "host", "--deployment", str(path), "--host", name,
-                                                           *extra]),
+                                                           "--log-dir", str(work / "logs" / name), *extra]),
                                       env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         manager = start_child(net.exec_args("control", [*cli, "manager", "--deployment", str(path), "--elevations",
-                                                        *[str(e) for e in elevations], "--settle-timeout", "300"]),
+                                                        *[str(e) for e in elevations], "--settle-timeout", "300",
+                                                        "--startup-timeout", str(startup_timeout)]),
                               env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         # the sweep starts once every master was heard of: measure traffic and CPU from then on
         started = None
@@ -200,6 +202,8 @@ def main() -> int:
     parser.add_argument("--netns", nargs="*", default=[], metavar="D:HOSTS:RATE")
     parser.add_argument("--elevations", type=float, nargs="+", default=[30.0, 60.0])
     parser.add_argument("--skip-manager", action="store_true")
+    parser.add_argument("--startup-timeout", type=float, default=300.0, metavar="S",
+                        help="with --netns: longest wait for every master to report before the sweep")
     parser.add_argument("--record-host", action="store_true",
                         help="with --netns: a recorder host of its own records every topic; the bag is read back")
     args = parser.parse_args()
@@ -209,7 +213,8 @@ def main() -> int:
         out["manager"] = [manager_figures(d, args.repeats) for d in args.diameters]
     for spec in args.netns:
         d, hosts, rate = spec.split(":")
-        out["netns"].append(netns_run(float(d), int(hosts), float(rate), args.elevations, args.record_host))
+        out["netns"].append(netns_run(float(d), int(hosts), float(rate), args.elevations, args.record_host,
+                                     args.startup_timeout))
     print(json.dumps(out, indent=1))
     return 0
 
