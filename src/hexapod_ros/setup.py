@@ -12,11 +12,11 @@ setup(
     # The YAML defaults live in the repository's top-level config/ (the package's
     # hexapod_ros/config is a link to it) and ship inside the package, so an installed
     # wheel, an editable install and a colcon install all find the same defaults.
-    package_data={PACKAGE: ["config/*.yaml", "config/cia402/*.eds", "protocol/*.dbc"]},
+    package_data={PACKAGE: ["config/*.yaml", "config/*.xml", "config/cia402/*.eds", "protocol/*.dbc"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
-        (f"share/{PACKAGE}/config", glob(f"{PACKAGE}/config/*.yaml")),
+        (f"share/{PACKAGE}/config", glob(f"{PACKAGE}/config/*.yaml") + glob(f"{PACKAGE}/config/*.xml")),
         (f"share/{PACKAGE}/config/cia402", glob(f"{PACKAGE}/config/cia402/*.eds")),
         (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
     ],

@@ -10,6 +10,8 @@ DDS in a host: `dds_env()` sets ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET (discovery 
 interfaces, the private subnet) and FASTDDS_BUILTIN_TRANSPORTS=UDPv4: Fast DDS's shared-memory
 transport would otherwise carry the data between processes it believes on one machine (all the
 namespaces share /dev/shm), past the veth, so that cutting a host's link would not cut its data.
+It also points Fast DDS at config/fastdds_hosts.xml (UDP socket buffers of 4 MB, as a real host
+of the surface should have: see that file).
 
 Needs root (CAP_NET_ADMIN) and iproute2; `unavailable()` says why not, for a test to skip.
 The namespaces are named after this process (`hx<pid>-...`) and deleted by `delete()`.
@@ -163,7 +165,10 @@ class PrivateNetwork:
     def dds_env(base: dict[str, str], domain_id: int) -> dict[str, str]:
         """`base` with DDS confined to the host's interfaces (see the module text) in `domain_id`."""
         env = dict(base)
+        from hexapod_ros.config_loading import default_config_path
+
         env.update(ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET", FASTDDS_BUILTIN_TRANSPORTS="UDPv4",
-                   ROS_DOMAIN_ID=str(domain_id), PYTHONUNBUFFERED="1")
+                   ROS_DOMAIN_ID=str(domain_id), PYTHONUNBUFFERED="1",
+                   FASTRTPS_DEFAULT_PROFILES_FILE=str(default_config_path("fastdds_hosts.xml")))
         env.pop("ROS_STATIC_PEERS", None)
         return env
