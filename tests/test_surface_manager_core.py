@@ -72,6 +72,23 @@ def test_lost_commands_are_resent_and_accepted_ones_are_not():
     assert 0 not in m.resends(2.2)  # reached
 
 
+def test_a_master_idle_at_an_earlier_target_close_to_the_command_gets_the_command_again():
+    """Its reported target is within the reach tolerance of the command but is not the command:
+    the command did not arrive (the 30-minute soak: a master idle 5.3 um from its command, past
+    the 5 um tolerance, was never sent it again because its earlier target was 4 um away)."""
+    m = _manager()
+    cmds = m.update(0.0)
+    earlier = cmds[0] + [4e-6, 0, 0, 0, 0, 0]
+    m.on_target(0, earlier, 0.2)
+    m.on_pose(0, earlier + [1.3e-6, 0, 0, 0, 0, 0], 0.3)  # on its target's steps, 5.3 um from the command
+    m.on_status(0, "idle", "", 0.3)
+    assert m.states(0.4)[0] == MOVING
+    again = m.resends(1.1)
+    assert 0 in again and again[0] == pytest.approx(cmds[0])
+    m.on_target(0, cmds[0].copy(), 1.2)  # now it has it: not sent again
+    assert 0 not in m.resends(2.3)
+
+
 def test_unavailable_masters_are_held_in_the_refit():
     m = _manager()
     m.update(0.0)

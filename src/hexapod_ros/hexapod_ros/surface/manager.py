@@ -31,6 +31,9 @@ from hexapod_ros.surface.model import RIGID_ERROR_NAMES, SurfaceModel, SurfaceSo
 REACHED, MOVING, REJECTED, FAULTED, LOST = "reached", "moving", "rejected", "faulted", "lost"
 MASTER_STATES = (REACHED, MOVING, REJECTED, FAULTED, LOST)
 UNAVAILABLE = (REJECTED, FAULTED, LOST)
+#: [m, rad] a reported target is the command when they agree this closely (a PoseStamped's float
+#: round trip, quaternion included, is ~1e-15; the reach tolerances are micrometres)
+TARGET_MATCH = 1e-9
 #: Surface modes: commands follow the inputs (active), are frozen (held), or all masters home (parked).
 ACTIVE, HELD, PARKED = "active", "held", "parked"
 
@@ -197,10 +200,16 @@ class SurfaceManager:
         """The target (6,) [m, rad] the master says it accepted."""
         self.table.reported_target[master] = target
 
-    def _within(self, poses: np.ndarray, commands: np.ndarray) -> np.ndarray:
-        """(M,) whether each pose (M,6) is within tolerance of its command (NaN: not)."""
+    @staticmethod
+    def _differences(poses: np.ndarray, commands: np.ndarray) -> np.ndarray:
+        """(M,6) |pose - command|, the angles wrapped to [0, pi] (NaN where either is NaN)."""
         d = np.abs(poses - commands)
         d[:, 3:] = np.abs(np.angle(np.exp(1j * (poses[:, 3:] - commands[:, 3:]))))
+        return d
+
+    def _within(self, poses: np.ndarray, commands: np.ndarray) -> np.ndarray:
+        """(M,) whether each pose (M,6) is within tolerance of its command (NaN: not)."""
+        d = self._differences(poses, commands)
         with np.errstate(invalid="ignore"):
             return ((d[:, :3].max(axis=1) <= self.config.position_tolerance)
                     & (d[:, 3:].max(axis=1) <= self.config.angle_tolerance))
@@ -218,7 +227,13 @@ class SurfaceManager:
         if not due.any():
             return {}
         states = np.array(self.states(now), dtype=object)
-        accepted = self._within(t.reported_target, t.command)
+        # "reports it as its target" means this very command (to the float round trip of a
+        # PoseStamped), not one within the reach tolerance: a master idle at an earlier target
+        # 4 um from a command it never got is 5.3 um from that command once quantised to steps,
+        # never reached and, judged with the tolerance, never sent the command again (a 30-minute
+        # soak: one master stuck off its command until the settle timeout)
+        with np.errstate(invalid="ignore"):
+            accepted = self._differences(t.reported_target, t.command).max(axis=1) <= TARGET_MATCH
         due &= ~np.isin(states, UNAVAILABLE + (REACHED,)) & ~accepted
         out = {}
         for k in np.flatnonzero(due):
