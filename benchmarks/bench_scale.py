@@ -166,8 +166,7 @@ def netns_run(diameter: float, sector_hosts: int, rate: float, elevations: list[
         result["rows"] = [{k: r.get(k) for k in ("elevation_deg", "all_reached", "cycle_s", "rms_after")}
                           for r in sweep.get("rows", [])]
         for key in ("recorder_subscribed_s", "recorded_topics", "control_steps", "late_steps", "step_time_max_s",
-                    "bus_frames_per_second_peak",
-                    "bus_utilisation_peak", "per_sector", "error"):
+                    "bus_frames_per_second_peak", "bus_utilisation_peak", "per_sector", "error"):
             if key in sweep:
                 result[key] = sweep[key]
         upd = sweep.get("manager_update_s") or []

@@ -25,6 +25,8 @@ import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
+from hexapod_ros.config_loading import default_config_path
+
 
 class NetnsError(RuntimeError):
     """An `ip` command failed; the message is the command and what it printed."""
@@ -165,8 +167,6 @@ class PrivateNetwork:
     def dds_env(base: dict[str, str], domain_id: int) -> dict[str, str]:
         """`base` with DDS confined to the host's interfaces (see the module text) in `domain_id`."""
         env = dict(base)
-        from hexapod_ros.config_loading import default_config_path
-
         env.update(ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET", FASTDDS_BUILTIN_TRANSPORTS="UDPv4",
                    ROS_DOMAIN_ID=str(domain_id), PYTHONUNBUFFERED="1",
                    FASTRTPS_DEFAULT_PROFILES_FILE=str(default_config_path("fastdds_hosts.xml")))

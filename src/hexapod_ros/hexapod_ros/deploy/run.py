@@ -122,7 +122,7 @@ def run_manager(deployment_file: str, elevations=None, settle_timeout: float = 1
         if deployment.hosts_with(RECORDER):
             # as `surface run` does: the sweep waits until the recorder host (started with the
             # others, `surface host --record`) subscribed to every topic, or its bag misses the
-            # first masters' moves (measured: 162 masters, ~1300 topics, 25 s across hosts)
+            # first masters' moves (measured: 162 masters, 1,318 topics, 40-42 s across hosts)
             result.update(session.wait_for_recorder(RECORD_ALL, startup_timeout))
         log(f"sweep of {len(elevations)} elevations starts")
         sweep(session, elevations, settle_timeout, result, log)

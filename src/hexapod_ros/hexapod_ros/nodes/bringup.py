@@ -118,13 +118,13 @@ class HexapodBringup:
         self.context = rclpy.context.Context()
         rclpy.init(context=self.context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         self.executor = make_executor(self.context)
+        ns = o.namespace.rstrip("/")
         if o.record:
             from hexapod_ros.bag.recorder_config import default_bag_directory
             from hexapod_ros.nodes.recorder_node import RecorderNode
 
             self.bag_dir = Path(o.record_dir) if o.record_dir else default_bag_directory("hexapod")
             # everything of this hexapod and the diagnostics, as `ros2 bag record` with a regex
-            ns = o.namespace.rstrip("/")
             self.recorder = RecorderNode(self.bag_dir, regex=f"^({ns}/|/diagnostics$)", context=self.context)
         self.driver = DriverNode(namespace=o.namespace, overrides=overrides, config_file=o.driver_config,
                                  context=self.context)
@@ -142,7 +142,6 @@ class HexapodBringup:
             # before it knew the pose-command node's, which then never got the pose (volatile).
             from hexapod_msgs_py.qos import COMMAND_QOS
 
-            ns = o.namespace.rstrip("/")
             self.recorder.expect(f"{ns}/{Topics.POSE_CMD}", "geometry_msgs/msg/PoseStamped", COMMAND_QOS)
         try:
             ensure_unique([self.driver, self.pose_command], o.unique_timeout)

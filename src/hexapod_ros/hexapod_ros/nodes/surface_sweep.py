@@ -233,9 +233,9 @@ class SweepSession:
         from rclpy.duration import Duration
 
         deadline = time.monotonic() + ack_timeout
-        for node in (self.probe, self.manager) if self.context.ok() else ():
-            for publisher in node.publishers:
-                left = deadline - time.monotonic()
-                if left <= 0 or not publisher.wait_for_all_acked(Duration(seconds=left)):
-                    break
+        publishers = [p for node in (self.probe, self.manager) for p in node.publishers] if self.context.ok() else []
+        for publisher in publishers:
+            left = deadline - time.monotonic()
+            if left <= 0 or not publisher.wait_for_all_acked(Duration(seconds=left)):
+                break  # the deadline has passed
         stop_nodes([self.manager, self.markers, self.probe], self.executor, self.context)
