@@ -464,6 +464,21 @@ def test_frames_leave_in_the_order_the_driver_made_them_even_across_threads(rig)
     written: list[str] = []
     real_write, real_send = bus.send_batch, backend._send
     held = threading.Event()
+    recover_waits = threading.Event()  # the recover (this thread) is at the ordering lock
+
+    class WatchedLock:
+        """The backend's ordering lock, saying when the test's thread comes to take it."""
+
+        def __init__(self, lock):
+            self.lock = lock
+
+        def __enter__(self):
+            if threading.current_thread() is threading.main_thread():
+                recover_waits.set()
+            self.lock.acquire()
+
+        def __exit__(self, *exc):
+            self.lock.release()
 
     def names(frames):
         return {Function(parse_id(int(i)).function).name for i in frames.ids}
@@ -474,10 +489,14 @@ def test_frames_leave_in_the_order_the_driver_made_them_even_across_threads(rig)
 
     def send(frames):
         if threading.current_thread() is backend._reader and "EMERGENCY_STOP" in names(frames) and not held.is_set():
+            mark = len(written)
             held.set()
-            time.sleep(1.0)  # the reader thread descheduled between making the e-stop and writing it
+            # the reader thread descheduled between making the e-stop and writing it, until the
+            # recover is waiting for it (or, were nothing ordering them, has written its frames)
+            wait_for(lambda: recover_waits.is_set() or "AXIS_COMMAND" in written[mark:], TIMEOUT)
         return real_send(frames)
 
+    backend._order = WatchedLock(backend._order)
     bus.send_batch, backend._send = send_batch, send
     r.ctl("fault stall axis=v2")
     r.send([H0 + 0.002] * 3 + [L0 + 0.002] * 3)  # the stall shows once the axis moves
