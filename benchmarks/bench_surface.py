@@ -187,16 +187,28 @@ class ProcessMeter:
                 out.items()}
 
 
-def e2e_case(diameter: float, sectors: int, rate: float, elevations, settle_timeout: float) -> dict:
+def e2e_case(diameter: float, sectors: int, rate: float, elevations, settle_timeout: float,
+             transport: str = "pty", record: bool = False) -> dict:
+    import tempfile
+
     from hexapod_ros.deploy.run import RunOptions, run_surface
 
+    bag_dir = tempfile.TemporaryDirectory(prefix="hexapod-bench-bag-") if record else None
     t0 = time.monotonic()
-    with ProcessMeter() as meter:
-        r = run_surface(RunOptions(elevations=tuple(elevations), sectors=sectors, simulators=2, diameter=diameter,
-                                   control_rate=rate, settle_timeout=settle_timeout, log=lambda *a: None))
+    try:
+        with ProcessMeter() as meter:
+            r = run_surface(RunOptions(elevations=tuple(elevations), sectors=sectors, simulators=2,
+                                       diameter=diameter, control_rate=rate, settle_timeout=settle_timeout,
+                                       transport=transport, record=f"{bag_dir.name}/bag" if record else None,
+                                       log=lambda *a: None))
+    finally:
+        if bag_dir is not None:
+            bag_dir.cleanup()
     wall = time.monotonic() - t0
     return {
-        "path": "real stack (sector processes, python-can slcan, simulator processes)",
+        "path": f"real stack (sector processes, python-can slcan over {'TCP' if transport == 'tcp' else 'a pty'}, "
+                "simulator processes)",
+        "transport": transport, "recorded": record,
         "diameter_m": diameter, "masters": r["masters"], "sectors": sectors, "buses": len(r["buses"]),
         "simulators": r["simulators"], "control_rate_hz": rate, "control_period_s": 1.0 / rate,
         "startup_s": r["startup_s"], "cycle_s": [row["cycle_s"] for row in r["rows"]],
@@ -262,8 +274,10 @@ def e2e(cases, elevations, settle_timeout, old_commit: str | None) -> dict:
     os.environ.setdefault("ROS_DOMAIN_ID", str(10 + os.getpid() % 90))
     out = []
     for case in cases or ["30:2:2", "30:2:5", "30:2:10"]:
-        d, sectors, rate = case.split(":")
-        out.append(e2e_case(float(d), int(sectors), float(rate), elevations, settle_timeout))
+        d, sectors, rate, *how = case.split(":")  # D:SECTORS:RATE[:pty|tcp[:record]]
+        transport = how[0] if how else "pty"
+        out.append(e2e_case(float(d), int(sectors), float(rate), elevations, settle_timeout, transport,
+                            record="record" in how[1:]))
     result = {"benchmark": "surface_end_to_end", "python": platform.python_version(), "cpus": os.cpu_count(),
               "elevations_deg": elevations, "cases": out}
     if old_commit:
@@ -281,7 +295,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--diameters", type=float, nargs="+", default=[30.0, 60.0, 90.0, 110.0])
     parser.add_argument("--repeats", type=int, default=20)
-    parser.add_argument("--e2e", nargs="*", default=None, metavar="D:SECTORS:RATE")
+    parser.add_argument("--e2e", nargs="*", default=None, metavar="D:SECTORS:RATE[:pty|tcp[:record]]",
+                        help="end-to-end cases: diameter, sector processes, control rate, the simulated buses' "
+                             "transport (default pty) and whether the recorder runs too")
     parser.add_argument("--old-commit", default="2543883", metavar="SHA",
                         help="with --e2e: also run the previous in-process path from this commit, for the ratio "
                              "('' = skip)")

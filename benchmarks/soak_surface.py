@@ -88,7 +88,9 @@ def _bag_check(bag: Path, start: float, end: float) -> dict:
     counts: dict[str, int] = {}
     last: dict[str, float] = {}
     worst: dict[str, float] = {}
-    for path in sorted(bag.glob("*.mcap")):
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    files = [bag / name for name in meta["relative_file_paths"]]  # in recording order (split files)
+    for path in files:
         with open(path, "rb") as stream:
             for _, channel, message in make_reader(stream).iter_messages(log_time_order=False):
                 topic = channel.topic
@@ -98,10 +100,9 @@ def _bag_check(bag: Path, start: float, end: float) -> dict:
                     if topic in last:
                         worst[topic] = max(worst.get(topic, 0.0), t - last[topic])
                     last[topic] = t
-    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     listed = {e["topic_metadata"]["name"]: e["message_count"] for e in meta["topics_with_message_count"]}
     gaps = sorted(worst.values())
-    return {"readable": True, "messages": sum(counts.values()), "topics": len(counts),
+    return {"readable": True, "files": len(files), "messages": sum(counts.values()), "topics": len(counts),
             "metadata_message_count": meta["message_count"],
             # metadata.yaml lists every topic subscribed, those that got no message with count 0
             "metadata_matches_files": {k: v for k, v in listed.items() if v} == counts and
@@ -121,6 +122,9 @@ def main() -> int:
     parser.add_argument("--fault-every", type=float, default=180.0, help="[s] between injected faults")
     parser.add_argument("--settle-timeout", type=float, default=60.0)
     parser.add_argument("--no-record", dest="record", action="store_false")
+    parser.add_argument("--split", type=float, default=300.0, metavar="S",
+                        help="[s] the recorder starts a new file this often (record -d; 0 = one file: its MCAP "
+                             "summary, kept in memory until the file closes, grows with the run)")
     args = parser.parse_args()
     if not (args.minutes > 0 and args.control_rate > 0 and args.step > 0 and args.fault_every > 0):
         print("soak_surface: --minutes, --control-rate, --step and --fault-every must be > 0", file=sys.stderr)
@@ -148,11 +152,12 @@ def main() -> int:
     host = HostProcesses(deployment, None, deployment_file, env=env)
     recorder = session = None
     result: dict = {"benchmark": "surface_soak", "minutes": args.minutes, "control_rate_hz": args.control_rate,
+                    "bag_split_s": args.split if args.record else None,
                     "masters": model.n_masters, "buses": len(deployment.buses), "cycles": [], "faults": []}
     try:
         if args.record:
             recorder = start_child([sys.executable, "-m", "hexapod_ros.cli.main", "record", "-o", str(bag),
-                                    "-e", RECORD_ALL], env=env, stdout=sys.stderr)
+                                    "-e", RECORD_ALL, "-d", f"{args.split:g}"], env=env, stdout=sys.stderr)
         host.start()
         session = SweepSession(model, str(write_surface_yaml(workdir, cfg)), [s.name for s in deployment.sectors],
                                [b.name for b in deployment.buses], check=host.check, log=log)

@@ -73,3 +73,61 @@ def load_section_of(d: Deployment) -> None:
         d.validate()
     except ValueError as exc:
         raise ConfigError(str(exc)) from exc
+
+
+def test_a_tcp_deployment_puts_bus_k_on_port_p_plus_k_and_reads_back(tmp_path):
+    from hexapod_ros.surface.deployment import tcp_port_of
+
+    d = simulated(162, tmp_path / "links", control_rate=10.0, transport="tcp", tcp_port=31000)
+    assert [tcp_port_of(b.transport.channel) for b in d.buses] == list(range(31000, 31000 + len(d.buses)))
+    assert all(b.transport.interface == "slcan" for b in d.buses)
+    assert [s.control for s in d.simulators] == [str(tmp_path / "links" / f"sim{s}" / "control.sock")
+                                                 for s in range(len(d.simulators))]
+    path = tmp_path / "deployment.yaml"
+    path.write_text(d.to_yaml())
+    assert Deployment.from_yaml(path) == d
+    assert tcp_port_of("/tmp/links/sim0/bus0") is None and tcp_port_of("socket://10.0.0.2:5000") is None
+
+
+@pytest.mark.parametrize("kwargs, needle", [
+    ({"transport": "udp"}, "transport must be one of"),
+    ({"transport": "tcp"}, "needs its first port"),
+])
+def test_a_simulated_deployment_with_a_wrong_transport_names_it(tmp_path, kwargs, needle):
+    with pytest.raises(ValueError, match=needle):
+        simulated(12, tmp_path, **kwargs)
+
+
+@pytest.mark.parametrize("channels, needle", [
+    (["socket://127.0.0.1:31000", "socket://127.0.0.1:31002"], "consecutive ports"),
+    (["socket://127.0.0.1:31000", "/tmp/l/bus1"], "must be"),
+    (["/tmp/l/bus0", "/tmp/m/bus1"], "must be"),
+])
+def test_a_simulator_with_channels_it_cannot_serve_is_refused_before_it_starts(tmp_path, channels, needle):
+    from dataclasses import replace
+
+    from hexapod_ros.deploy.host import HostError, HostProcesses
+
+    d = simulated(12, tmp_path / "links", buses=2, simulators=1, transport="tcp", tcp_port=31000)
+    buses = tuple(replace(b, transport=replace(b.transport, channel=c)) for b, c in zip(d.buses, channels))
+    host = HostProcesses(replace(d, buses=buses), deployment_file=tmp_path / "unused.yaml")
+    with pytest.raises(HostError, match=needle):
+        host.start_simulators()
+    assert host.simulators == {}
+
+
+def test_free_port_block_finds_consecutive_ports_that_bind():
+    import socket
+
+    from hexapod_ros.sim.process import free_port_block
+
+    first = free_port_block(5)
+    held = []
+    try:
+        for port in range(first, first + 5):
+            s = socket.socket()
+            held.append(s)
+            s.bind(("127.0.0.1", port))
+    finally:
+        for s in held:
+            s.close()

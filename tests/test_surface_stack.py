@@ -22,7 +22,7 @@ N_MASTERS = 12  # the 9 m layout
 class Surface:
     """The stack (HostProcesses) and a probe node: pose_cmd out, status and driver_status in."""
 
-    def __init__(self, tmp_path, context):
+    def __init__(self, tmp_path, context, transport: str = "pty"):
         import rclpy
         from diagnostic_msgs.msg import DiagnosticStatus
         from geometry_msgs.msg import PoseStamped
@@ -30,10 +30,12 @@ class Surface:
         from hexapod_msgs_py.names import master_namespace
         from hexapod_msgs_py.qos import COMMAND_QOS, STATUS_QOS
         from hexapod_ros.deploy.host import HostProcesses
+        from hexapod_ros.sim.process import free_port_block
         from hexapod_ros.surface.deployment import simulated
 
+        port = free_port_block(2) if transport == "tcp" else 0
         self.deployment = simulated(N_MASTERS, tmp_path / "links", control_rate=10.0, sectors=2, simulators=2,
-                                    buses=2)
+                                    buses=2, transport=transport, tcp_port=port)
         assert [len(b.masters) for b in self.deployment.buses] == [6, 6]
         self.host = HostProcesses(self.deployment, env=ros_env(), tcp=True).start()
         self.node = rclpy.create_node("surface_probe", context=context)
@@ -114,6 +116,15 @@ def surface(tmp_path, rclpy_context):
         s.close()
 
 
+@pytest.fixture
+def surface_over_tcp(tmp_path, rclpy_context):
+    s = Surface(tmp_path, rclpy_context, transport="tcp")
+    try:
+        yield s
+    finally:
+        s.close()
+
+
 def offset_of(k) -> np.ndarray:
     return np.array([0.0005 * (k % 4), -0.0003 * (k % 3), 0.0002 * k])
 
@@ -151,14 +162,37 @@ def test_a_reduced_surface_on_its_real_stack(surface):
     assert s.until(lambda: s.steps(neighbour) == target and s.state(neighbour) == "idle", 60)
     assert all(s.state(k) == "idle" for k in range(N_MASTERS) if k != stalled), s.status
 
-    # 3. a dead simulator faults exactly the hexapods of its bus
+    _a_dead_simulator_faults_its_buses_only_and_they_rejoin(s, exclude={stalled})
+
+
+def test_a_reduced_surface_over_tcp_reaches_its_targets_and_rejoins_a_restarted_simulator(surface_over_tcp):
+    """The same stack with every bus slcan over TCP (socket://127.0.0.1:PORT), as to a serial-over-
+    LAN adapter: targets to the step, and after the simulator behind a port died and came back on
+    the same port, its hexapods fault, reconnect, recover and move again."""
+    s = surface_over_tcp
+    assert all(b.transport.channel.startswith("socket://127.0.0.1:") for b in s.deployment.buses)
+    assert s.until(lambda: all(s.state(k) == "idle" for k in range(N_MASTERS)), 120), s.status
+    for k in range(N_MASTERS):
+        s.command(k, offset_of(k))
+    home = np.array([0, 0, 0.25, 0, 0, 0])
+    expected = {k: expected_steps(home + np.r_[offset_of(k), 0, 0, 0]) for k in range(N_MASTERS)}
+    assert s.until(lambda: all(s.steps(k) == expected[k] for k in range(N_MASTERS)), 120), \
+        {k: (s.state(k), s.steps(k), expected[k]) for k in range(N_MASTERS) if s.steps(k) != expected[k]}
+    assert s.until(lambda: all(s.state(k) == "idle" for k in range(N_MASTERS)), 60), s.status
+    _a_dead_simulator_faults_its_buses_only_and_they_rejoin(s, exclude=set())
+
+
+def _a_dead_simulator_faults_its_buses_only_and_they_rejoin(s: Surface, exclude: set) -> None:
+    """Kill simulator 1: exactly the hexapods of its buses fault (the others, but `exclude`, stay
+    idle); restarted, its axes at home, a recover brings each back without moving it; one moves."""
+    home = np.array([0, 0, 0.25, 0, 0, 0])
     victim = s.deployment.simulators[1]
     victim_buses = set(victim.buses)
     on_victim = {k for k in range(N_MASTERS) if s.bus_of(k).name in victim_buses}
     s.host.simulators[victim.name].proc.kill()
     assert s.until(lambda: all(s.state(k) == "fault" for k in on_victim), 60), s.status
     assert all(s.state(k) in ("idle", "fault") for k in range(N_MASTERS))
-    assert all(s.state(k) == "idle" for k in range(N_MASTERS) if k not in on_victim and k != stalled), s.status
+    assert all(s.state(k) == "idle" for k in range(N_MASTERS) if k not in on_victim | exclude), s.status
     # restarted, its axes stand at home (a new simulator); recover: they rejoin where they stand
     s.host.restart_simulator(victim.name)
     assert s.until(lambda: all(s.driver.get(k, {}).get("link_up") == "true" for k in on_victim), 60)

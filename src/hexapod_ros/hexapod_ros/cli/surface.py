@@ -9,6 +9,7 @@ import numpy as np
 
 from hexapod_ros.config_loading import ConfigError
 from hexapod_ros.surface.config import SurfaceConfig
+from hexapod_ros.surface.deployment import SIM_TRANSPORTS
 from hexapod_ros.surface.layout import MASTER, generate_layout, load_layout, save_layout
 from hexapod_ros.surface.model import RIGID_ERROR_NAMES, SurfaceModel
 
@@ -185,8 +186,11 @@ def register_run(sub) -> None:
     run.add_argument("--control-rate", type=float, default=10.0,
                      help="[Hz] leg commands while moving and controller statuses (default 10)")
     run.add_argument("--max-bus-load", type=float, default=0.5, help="planned worst-case load per bus (default 0.5)")
-    run.add_argument("--deployment", metavar="FILE", default=None,
-                     help="run the buses of this deployment file (real adapters) instead of the simulated one")
+    buses = run.add_mutually_exclusive_group()
+    buses.add_argument("--deployment", metavar="FILE", default=None,
+                       help="run the buses of this deployment file (real adapters) instead of the simulated one")
+    buses.add_argument("--transport", choices=SIM_TRANSPORTS, default="pty",
+                       help="the simulated buses: slcan over a pseudo-terminal (default) or over TCP on 127.0.0.1")
     where = run.add_mutually_exclusive_group()
     where.add_argument("--record", metavar="BAG_DIR", default=None,
                        help="bag directory to record to (default: bags/surface_<YYYYmmdd_HHMMSS>/ under the "
@@ -310,7 +314,8 @@ def run_run(args) -> int:
     log = (lambda *a: None) if args.json else print  # the recorder itself says where it records
     options = RunOptions(elevations=tuple(args.elevations), sectors=args.sectors, simulators=args.simulators,
                          diameter=args.diameter, control_rate=args.control_rate, max_bus_load=args.max_bus_load,
-                         deployment=args.deployment, record=record, log=log, hold=args.hold,
+                         deployment=args.deployment, transport=args.transport, record=record, log=log,
+                         hold=args.hold,
                          settle_timeout=args.settle_timeout,
                          record_regex=RECORD_AGGREGATE if args.record_aggregate else RECORD_ALL)
     try:

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from hexapod_ros.child_process import start_child, stop_process
 from hexapod_ros.sim.process import SimDriverProcess
-from hexapod_ros.surface.deployment import MANAGER, RECORDER, Deployment
+from hexapod_ros.surface.deployment import MANAGER, RECORDER, Deployment, tcp_port_of
 
 
 class HostError(RuntimeError):
@@ -65,28 +65,42 @@ class HostProcesses:
         for sim in d.simulators:
             if not on_host(sim.host, self.host) or (self.simulators_only and sim.name not in self.simulators_only):
                 continue
-            channels = [Path(buses[name].transport.channel) for name in sim.buses]
-            link_dir = channels[0].parent
-            if any(c.parent != link_dir or c.name != f"bus{k}" for k, c in enumerate(channels)):
-                raise HostError(f"simulator {sim.name}: its buses' channels must be {link_dir}/bus0, bus1, ... "
-                                f"(got {[str(c) for c in channels]})")
             ids = [",".join(str(i) for i in buses[name].ids()) for name in sim.buses]
             extra = ("--status-rate", f"{d.control_rate:g}") + self.extra_sim_args
             if self.hexapod_config:
                 extra += ("--hexapod-config", self.hexapod_config)
-            process = SimDriverProcess(buses=ids, link_dir=link_dir, control=link_dir / "control.sock",
-                                       extra=extra, env=self.env, startup_timeout=timeout,
-                                       tcp_port=0 if self.tcp else None)
+            process = SimDriverProcess(buses=ids, extra=extra, env=self.env, startup_timeout=timeout,
+                                       **self._simulator_endpoints(sim, [buses[n].transport.channel for n in sim.buses]))
             self.simulators[sim.name] = process
             try:
                 process.start()
             except RuntimeError as exc:
                 raise HostError(f"simulator {sim.name}: {exc}") from None
 
+    def _simulator_endpoints(self, sim, channels: list[str]) -> dict:
+        """SimDriverProcess arguments for the channels of `sim`'s buses: pty links DIR/bus0,
+        DIR/bus1, ... or TCP ports P, P+1, ... on 127.0.0.1 (and, with `self.tcp`, a TCP endpoint
+        beside each link)."""
+        ports = [tcp_port_of(c) for c in channels]
+        if all(p is not None for p in ports):
+            if ports != list(range(ports[0], ports[0] + len(ports))) or not sim.control:
+                raise HostError(f"simulator {sim.name}: TCP buses need consecutive ports and a control socket "
+                                f"(got {channels}, control {sim.control!r})")
+            Path(sim.control).parent.mkdir(parents=True, exist_ok=True)
+            return {"control": Path(sim.control), "tcp_port": ports[0], "pty": False}
+        links = [Path(c) for c in channels]
+        link_dir = links[0].parent
+        if any(p is not None for p in ports) or any(c.parent != link_dir or c.name != f"bus{k}"
+                                                      for k, c in enumerate(links)):
+            raise HostError(f"simulator {sim.name}: its buses' channels must be {link_dir}/bus0, bus1, ... "
+                            f"or socket://127.0.0.1:P, P+1, ... (got {channels})")
+        return {"link_dir": link_dir, "control": Path(sim.control) if sim.control else link_dir / "control.sock",
+                "tcp_port": 0 if self.tcp else None}
+
     def tcp_channel(self, bus: str) -> str:
         """The socket:// channel of `bus` on its simulator (needs tcp=True)."""
         sim, k = self.simulator_of(bus)
-        urls = [c for c in sim.channels if c.startswith("socket://")]
+        urls = [c for c in sim.channels if tcp_port_of(c) is not None]
         return urls[k]
 
     def restart_simulator(self, name: str, timeout: float = 60.0) -> SimDriverProcess:

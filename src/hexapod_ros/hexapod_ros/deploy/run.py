@@ -1,7 +1,8 @@
 """`hexapod-ros surface run`: the surface end to end on its real stack, and an elevation sweep.
 
 By default the simulated deployment (surface/deployment.simulated): sim-driver processes with
-one pseudo-terminal per bus, the sector processes (one pose-command node and one driver per bus
+one pseudo-terminal per bus (or one TCP port per bus on 127.0.0.1: `transport="tcp"`), the
+sector processes (one pose-command node and one driver per bus
 each, python-can slcan to the simulators), the recorder (`hexapod-ros record`) and the surface
 manager in this process. With `deployment=FILE` the same code runs the buses of the file (real
 adapters: no simulator is started unless the file lists some). Every child is stopped by pid at
@@ -20,7 +21,8 @@ import yaml
 from hexapod_ros.child_process import start_child, stop_process
 from hexapod_ros.config_loading import default_config_path
 from hexapod_ros.deploy.host import HostProcesses
-from hexapod_ros.surface.deployment import RECORDER, Deployment, simulated
+from hexapod_ros.sim.process import free_port_block
+from hexapod_ros.surface.deployment import RECORDER, Deployment, planned_bus_count, simulated
 
 DEFAULT_ELEVATIONS = (15.0, 30.0, 45.0, 60.0, 75.0, 90.0)
 
@@ -37,6 +39,7 @@ class RunOptions:
     diameter: float = 0.0  # [m], 0 = configured
     control_rate: float = 10.0  # [Hz]
     max_bus_load: float = 0.5
+    transport: str = "pty"  # the simulated buses: slcan over a pty, or over TCP on 127.0.0.1 (SIM_TRANSPORTS)
     deployment: str | None = None  # a deployment file instead of the simulated one
     record: str | None = None  # bag directory, None = no recording
     record_regex: str = ""
@@ -155,8 +158,11 @@ def run_surface(o: RunOptions, stop_flag=None) -> dict:
         deployment = Deployment.from_yaml(o.deployment)
         deployment_file = Path(o.deployment)
     else:
+        port = 0
+        if o.transport == "tcp":
+            port = free_port_block(planned_bus_count(model.n_masters, o.control_rate, o.max_bus_load))
         deployment = simulated(model.n_masters, workdir / "links", o.control_rate, o.sectors, o.simulators,
-                               o.max_bus_load)
+                               o.max_bus_load, transport=o.transport, tcp_port=port)
         deployment_file = workdir / "deployment.yaml"
         deployment_file.write_text(deployment.to_yaml())
     deployment.check_covers(model.n_masters)

@@ -6,7 +6,9 @@ from __future__ import annotations
 
 import json
 import os
+import random
 import select
+import socket
 import subprocess
 import sys
 import tempfile
@@ -15,6 +17,28 @@ from pathlib import Path
 
 from hexapod_ros.child_process import start_child, stop_process
 from hexapod_ros.sim.server import send_control
+
+
+def free_port_block(count: int, low: int = 20000, high: int = 60000, attempts: int = 200) -> int:
+    """A first port P such that P .. P+count-1 on 127.0.0.1 are free now (for a simulator's TCP
+    buses, which take consecutive ports); raises RuntimeError if none is found. Another program
+    may still take one before the simulator binds it: the simulator's start then fails, naming it."""
+    rng = random.Random()
+    for _ in range(attempts):
+        first = rng.randrange(low, high - count)
+        held = []
+        try:
+            for port in range(first, first + count):
+                s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+                held.append(s)
+                s.bind(("127.0.0.1", port))
+            return first
+        except OSError:
+            continue
+        finally:
+            for s in held:
+                s.close()
+    raise RuntimeError(f"no {count} consecutive free TCP ports on 127.0.0.1")
 
 
 class SimDriverProcess:

@@ -98,11 +98,15 @@ class BusSpec:
 
 @dataclass(frozen=True)
 class SimulatorSpec:
-    """A sim-driver process (simulation only): its name, host and the buses it serves."""
+    """A sim-driver process (simulation only): its name, host and the buses it serves. Its buses
+    are either pseudo-terminals (channels DIR/bus0, DIR/bus1, ...) or TCP endpoints on the
+    simulator's host (channels socket://127.0.0.1:P, P+1, ...); `control` is its control socket
+    ('' = DIR/control.sock beside pty links; TCP buses need it)."""
 
     name: str
     buses: tuple[str, ...]
     host: str = "localhost"
+    control: str = ""
 
 
 #: What a host can run besides its simulators and sectors.
@@ -183,7 +187,8 @@ class Deployment:
                 "driver_config": self.driver_config, "diameter": self.diameter,
                 "surface_config": self.surface_config,
                 "sectors": [vars(s) for s in self.sectors], "buses": [bus(b) for b in self.buses],
-                "simulators": [{"name": s.name, "host": s.host, "buses": list(s.buses)} for s in self.simulators],
+                "simulators": [{"name": s.name, "host": s.host, "buses": list(s.buses), "control": s.control}
+                               for s in self.simulators],
                 "hosts": [{"name": h.name, "address": h.address, "roles": list(h.roles)} for h in self.hosts]}
         return yaml.safe_dump({"deployment": data}, sort_keys=False, default_flow_style=None, width=110)
 
@@ -266,13 +271,34 @@ def hexapods_per_bus(control_rate: float, max_bus_load: float = 0.5, bitrate: in
     return n
 
 
+def tcp_port_of(channel: str) -> int | None:
+    """The port of a local TCP channel socket://127.0.0.1:PORT, else None (a pty, a device)."""
+    prefix = "socket://127.0.0.1:"
+    tail = channel[len(prefix):] if channel.startswith(prefix) else ""
+    return int(tail) if tail.isdigit() else None
+
+
+def planned_bus_count(n_masters: int, control_rate: float, max_bus_load: float = 0.5, buses: int | None = None) -> int:
+    """How many buses `simulated` plans: as few as keep each under `max_bus_load`, at least `buses`."""
+    per_bus = hexapods_per_bus(control_rate, max_bus_load)
+    return max(1, math.ceil(n_masters / per_bus), min(buses or 1, n_masters))
+
+
+#: How the simulated deployment's buses reach their simulators: slcan over a pseudo-terminal, or
+#: slcan over TCP on 127.0.0.1 (python-can's socket:// channel, as to a serial-over-LAN adapter).
+SIM_TRANSPORTS = ("pty", "tcp")
+
+
 def simulated(n_masters: int, link_dir: Path, control_rate: float = 10.0, sectors: int = 2, simulators: int = 2,
-              max_bus_load: float = 0.5, driver_config: str = "", buses: int | None = None) -> Deployment:
+              max_bus_load: float = 0.5, driver_config: str = "", buses: int | None = None,
+              transport: str = "pty", tcp_port: int = 0) -> Deployment:
     """The simulated deployment (see the module text): buses of at most `hexapods_per_bus`
     masters (at least `buses` of them), balanced; contiguous buses per sector and per simulator,
-    bus j of simulator s on the link `link_dir/sim<s>/bus<j>`."""
-    per_bus = hexapods_per_bus(control_rate, max_bus_load)
-    n_buses = max(1, math.ceil(n_masters / per_bus), min(buses or 1, n_masters))
+    bus j of simulator s on the link `link_dir/sim<s>/bus<j>`, or with `transport="tcp"` bus k on
+    socket://127.0.0.1:`tcp_port`+k (ports the caller found free: `free_port_block`)."""
+    require(transport in SIM_TRANSPORTS, f"transport must be one of {list(SIM_TRANSPORTS)}, got {transport!r}")
+    require(transport != "tcp" or 0 < tcp_port, "a TCP deployment needs its first port (tcp_port > 0)")
+    n_buses = planned_bus_count(n_masters, control_rate, max_bus_load, buses)
     sectors = max(1, min(sectors, n_buses))
     simulators = max(1, min(simulators, n_buses))
     base, extra = divmod(n_masters, n_buses)
@@ -288,10 +314,13 @@ def simulated(n_masters: int, link_dir: Path, control_rate: float = 10.0, sector
         sector = sector_specs[k * sectors // n_buses].name  # contiguous buses per sector
         sim = k * simulators // n_buses
         name = f"can{k}"
-        channel = link_dir / f"sim{sim}" / f"bus{len(sim_buses[sim])}"
+        channel = (f"socket://127.0.0.1:{tcp_port + k}" if transport == "tcp"
+                   else str(link_dir / f"sim{sim}" / f"bus{len(sim_buses[sim])}"))
         sim_buses[sim].append(name)
-        buses.append(BusSpec(name, sector, TransportConfig(interface="slcan", channel=str(channel)), masters))
-    sims = tuple(SimulatorSpec(f"sim{s}", tuple(names)) for s, names in enumerate(sim_buses) if names)
+        buses.append(BusSpec(name, sector, TransportConfig(interface="slcan", channel=channel), masters))
+    sims = tuple(SimulatorSpec(f"sim{s}", tuple(names),
+                               control=str(link_dir / f"sim{s}" / "control.sock") if transport == "tcp" else "")
+                 for s, names in enumerate(sim_buses) if names)
     deployment = Deployment(control_rate=control_rate, sectors=sector_specs, buses=tuple(buses), simulators=sims,
                             driver_config=driver_config, max_bus_load=max_bus_load)
     deployment.validate()
