@@ -9,6 +9,8 @@ from __future__ import annotations
 import os
 import select
 import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -219,3 +221,36 @@ def test_a_link_without_an_owner_is_trusted_only_while_it_names_the_same_device(
     finally:
         for fd in (*a, *b):
             os.close(fd)
+
+
+_HANGING_STOP = """
+import sys, threading
+from rclpy.node import Node
+from hexapod_ros.nodes.spinning import run_nodes
+
+class Stuck(Node):
+    def stop_io(self):  # a stop that never ends: a reader thread that cannot be joined
+        threading.Event().wait()
+
+def build(context):
+    node = Stuck("stuck_stop", context=context)
+    return [node], lambda: print("spinning", flush=True) or True
+
+sys.exit(run_nodes(build, ["stuck_stop"], "stuck_stop", stop_deadline=float(sys.argv[1])))
+"""
+
+
+def test_a_stop_that_hangs_prints_every_stack_and_exits_instead_of_waiting_for_a_sigkill(processes):
+    """Under `ros2 launch` a node whose stop hung was SIGKILLed 10 s after the SIGINT without a
+    word. The watchdog armed when the stop begins prints every thread's stack (the hung call in
+    it) and ends the process with exit 1 at the deadline."""
+    proc = processes.start([sys.executable, "-c", _HANGING_STOP, "1.5"])
+    assert proc.stdout.readline().strip() == "spinning", proc.stderr.read()
+    proc.send_signal(signal.SIGINT)
+    try:
+        code = proc.wait(timeout=60)
+    except subprocess.TimeoutExpired:
+        pytest.fail("the hung stop was never ended by its watchdog")
+    err = proc.stderr.read()
+    assert code == 1, err
+    assert "Timeout" in err and "stop_io" in err, err

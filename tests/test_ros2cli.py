@@ -54,7 +54,10 @@ def test_the_readme_ros2_lines_work_with_the_real_ros2_cli(kit, tmp_path):
     problems = "\n".join(line for line in lines if line.startswith(("FAIL", "WARN"))) + "\n" + summary
     assert proc.returncode == 0, proc.stdout[-4000:]
     assert summary.startswith("ros2cli-check: PASS") and " 0 failed" in summary, problems
-    assert "unclean" not in summary, problems
+    # an unclean launch stop: the launch log has the nodes' own last words (a hung stop's stacks)
+    launch_log = tmp_path / "check" / "logs" / "launch.log"
+    tail = launch_log.read_text(errors="replace")[-6000:] if launch_log.is_file() else "(no launch.log)"
+    assert "unclean" not in summary, problems + "\n--- launch.log (end) ---\n" + tail
 
 
 @pytest.fixture(scope="module")

@@ -5,8 +5,15 @@ rclpy's default SIGINT handler shuts the context down at once, while the driver'
 thread may be publishing and the executor may be waiting: that gave `RCLError: publisher's
 context is invalid`, `failed to initialize wait set` and C++ aborts (`terminate called without
 an active exception`) under `ros2 launch`. Here SIGINT and SIGTERM only set a flag; the loop then
-stops the nodes' I/O (`stop_io()`: deactivate, join the reader), destroys the nodes, shuts the
-executor and the context down, in that order, and the process exits 0.
+stops the nodes' I/O (`stop_io()`: deactivate, join the reader), shuts the executor down (it
+takes its callbacks off the timers, subscriptions and services while they still exist), destroys
+the nodes, then the context, in that order, and the process exits 0.
+
+A stop that hangs (in our code, rclpy, the middleware, or the interpreter's finalisation after
+it) must not end in a silent SIGKILL from `ros2 launch` 10 s later, with nothing said: once the
+stop begins, faulthandler's watchdog (a C thread, alive through finalisation) prints every
+thread's stack to stderr after STOP_DEADLINE and exits 1 (one CI run saw a launched
+pose_command_node killed -9 after its SIGINT, without a line of output, once in all our runs).
 
 The executor is rclpy's EventsExecutor (C++, shipped as rclpy.experimental in Jazzy): rclpy's
 SingleThreadedExecutor rebuilds its wait set in Python on every wake, ~36 ms per wake with 300
@@ -14,6 +21,7 @@ entities and ~55 ms with 1400 (a surface sector has thousands), against ~0.3 ms.
 """
 from __future__ import annotations
 
+import faulthandler
 import signal
 import sys
 import threading
@@ -25,6 +33,10 @@ from rclpy.node import Node
 
 from hexapod_ros.interrupts import ctrl_c_seen
 from hexapod_ros.nodes.graph import DuplicateNode, ensure_unique
+
+#: [s] from the stop request to the process's end, past which the stop counts as hung: above the
+#: slowest stop measured (0.8 s beside `stress-ng --cpu 2`), below `ros2 launch`'s SIGKILL (10 s).
+STOP_DEADLINE = 8.0
 
 
 def make_executor(context: Context):
@@ -72,8 +84,11 @@ class StopFlag:
 
 
 def stop_nodes(nodes: list[Node], executor, context: Context) -> None:
-    """The orderly end: stop every node's I/O threads, destroy the nodes, then the executor and
-    the context (never raises: each step is attempted)."""
+    """The orderly end: stop every node's I/O threads, shut the executor down, destroy the nodes,
+    then the context (never raises: each step is attempted). The executor goes before the nodes:
+    its shutdown unregisters its callbacks from every timer, subscription and service of its
+    nodes, which must still exist then (destroyed first, the EventsExecutor was left to take its
+    callbacks off finalised rcl handles)."""
     for node in nodes:
         stop_io = getattr(node, "stop_io", None)
         if stop_io is not None:
@@ -82,19 +97,13 @@ def stop_nodes(nodes: list[Node], executor, context: Context) -> None:
             except Exception as exc:  # a dead bus cannot be deactivated; the close still happens
                 print(f"{node.get_name()}: stop: {exc}", file=sys.stderr)
     if executor is not None:
-        for node in nodes:
-            try:
-                executor.remove_node(node)
-            except Exception:
-                pass
+        try:
+            executor.shutdown()
+        except Exception:
+            pass
     for node in nodes:
         try:
             node.destroy_node()
-        except Exception:
-            pass
-    if executor is not None:
-        try:
-            executor.shutdown()
         except Exception:
             pass
     if context.ok():
@@ -102,10 +111,13 @@ def stop_nodes(nodes: list[Node], executor, context: Context) -> None:
 
 
 def run_nodes(build: Callable[[Context], tuple[list[Node], Callable[[], bool] | None]], argv: list[str] | None,
-              prog: str) -> int:
+              prog: str, stop_deadline: float | None = STOP_DEADLINE) -> int:
     """Init rclpy with `argv` in a context of its own, `build(context)` the nodes (and an
     optional start-up step run once they spin, returning False to give up), spin until SIGINT,
-    SIGTERM or an external shutdown, then stop everything in order; returns the exit code."""
+    SIGTERM or an external shutdown, then stop everything in order; returns the exit code.
+    For a process's main: a stop still running `stop_deadline` after it began (finalisation
+    included) prints every thread's stack and ends the process with exit 1 (module text); None
+    arms no watchdog (a caller that goes on living after the stop)."""
     stop = StopFlag().install()
     context = Context()
     try:
@@ -136,6 +148,8 @@ def run_nodes(build: Callable[[Context], tuple[list[Node], Callable[[], bool] | 
         while code == 0 and not stop.is_set() and context.ok():
             executor.spin_once(timeout_sec=0.1)
     finally:
+        if stop_deadline is not None:
+            faulthandler.dump_traceback_later(stop_deadline, exit=True, file=sys.stderr)
         stop_nodes(nodes, executor, context)
         stop.ignore_from_now()
     return code
