@@ -57,8 +57,6 @@ class PoseCommandConfig:
     max_linear_acceleration: float = 0.02
     max_angular_acceleration: float = 0.08
     quaternion_norm_tolerance: float = 0.01
-    reached_position_tolerance: float = 1e-5
-    reached_angle_tolerance: float = 1e-4
     settle_timeout: float = 3.0
     driver_timeout: float = 1.0
     status_period: float = 1.0
@@ -66,8 +64,8 @@ class PoseCommandConfig:
     def validate(self) -> None:
         require(1.0 <= self.control_rate_hz <= 1000.0, f"control_rate_hz must be in [1, 1000], got {self.control_rate_hz}")
         for name in ("max_linear_speed", "max_angular_speed", "max_linear_acceleration",
-                     "max_angular_acceleration", "quaternion_norm_tolerance", "reached_position_tolerance",
-                     "reached_angle_tolerance", "settle_timeout", "driver_timeout", "status_period"):
+                     "max_angular_acceleration", "quaternion_norm_tolerance", "settle_timeout", "driver_timeout",
+                     "status_period"):
             require(getattr(self, name) > 0, f"{name} must be > 0, got {getattr(self, name)}")
         require(self.quaternion_norm_tolerance < 0.5, "quaternion_norm_tolerance must be < 0.5")
 
