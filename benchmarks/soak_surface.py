@@ -29,7 +29,8 @@ from pathlib import Path
 from hexapod_ros.child_process import descendants, start_child, stop_process
 from hexapod_ros.deploy.host import HostProcesses
 from hexapod_ros.deploy.run import write_surface_yaml
-from hexapod_ros.surface.deployment import simulated
+from hexapod_ros.sim.process import free_port_block
+from hexapod_ros.surface.deployment import SIM_TRANSPORTS, planned_bus_count, simulated
 
 
 class MemoryMeter:
@@ -61,8 +62,9 @@ class MemoryMeter:
             self.samples.append((time.monotonic() - t0, self._descendants()))
             self.stop.wait(self.period)
 
-    def summary(self, after: float = 60.0) -> list[dict]:
-        """Per process: RSS [MB] at the first sample after `after` s and at the last, growth [%]."""
+    def summary(self, after: float = 60.0, every: float = 300.0) -> list[dict]:
+        """Per process: RSS [MB] at the first sample after `after` s and at the last, growth [%],
+        and the RSS every `every` s (does it keep growing, or settle?)."""
         base = next((s for t, s in self.samples if t >= after), self.samples[0][1])
         last = self.samples[-1][1]
         rows = []
@@ -71,8 +73,13 @@ class MemoryMeter:
                 kind = next((k for needle, k in (("surface sector", "sector"), ("sim-driver", "simulator"),
                                                  (" record ", "recorder")) if needle in cmd), "manager")
                 rss1 = last[pid][1]
+                marks, series = 0.0, []
+                for t, sample in self.samples:
+                    if t >= marks and pid in sample:
+                        series.append(round(sample[pid][1] / 1024, 1))
+                        marks += every
                 rows.append({"pid": pid, "kind": kind, "rss_mb_after_1_min": rss0 / 1024, "rss_mb_end": rss1 / 1024,
-                             "growth_percent": 100.0 * (rss1 - rss0) / rss0})
+                             "growth_percent": 100.0 * (rss1 - rss0) / rss0, f"rss_mb_every_{every:g}_s": series})
         return rows
 
 
@@ -122,6 +129,7 @@ def main() -> int:
     parser.add_argument("--fault-every", type=float, default=180.0, help="[s] between injected faults")
     parser.add_argument("--settle-timeout", type=float, default=60.0)
     parser.add_argument("--no-record", dest="record", action="store_false")
+    parser.add_argument("--transport", choices=SIM_TRANSPORTS, default="pty", help="the simulated buses (default pty)")
     parser.add_argument("--split", type=float, default=300.0, metavar="S",
                         help="[s] the recorder starts a new file this often (record -d; 0 = one file: its MCAP "
                              "summary, kept in memory until the file closes, grows with the run)")
@@ -143,7 +151,11 @@ def main() -> int:
     model, cfg = build_model()
     work = tempfile.TemporaryDirectory(prefix="hexapod-soak-")
     workdir = Path(work.name)
-    deployment = simulated(model.n_masters, workdir / "links", args.control_rate)
+    port = 0
+    if args.transport == "tcp":
+        port = free_port_block(planned_bus_count(model.n_masters, args.control_rate))
+    deployment = simulated(model.n_masters, workdir / "links", args.control_rate, transport=args.transport,
+                           tcp_port=port)
     deployment_file = workdir / "deployment.yaml"
     deployment_file.write_text(deployment.to_yaml())
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -152,7 +164,7 @@ def main() -> int:
     host = HostProcesses(deployment, None, deployment_file, env=env)
     recorder = session = None
     result: dict = {"benchmark": "surface_soak", "minutes": args.minutes, "control_rate_hz": args.control_rate,
-                    "bag_split_s": args.split if args.record else None,
+                    "bag_split_s": args.split if args.record else None, "transport": args.transport,
                     "masters": model.n_masters, "buses": len(deployment.buses), "cycles": [], "faults": []}
     try:
         if args.record:
