@@ -131,3 +131,10 @@ def test_free_port_block_finds_consecutive_ports_that_bind():
     finally:
         for s in held:
             s.close()
+
+
+def test_a_tcp_bus_whose_sector_is_on_another_host_than_its_simulator_is_refused(tmp_path):
+    d = simulated(12, tmp_path / "links", buses=2, sectors=2, simulators=2, transport="tcp", tcp_port=31000)
+    d.placed({"sector0": "a", "sector1": "b", "sim0": "a", "sim1": "b"}).validate()  # each beside its sector
+    with pytest.raises(ValueError, match=r"bus can1: socket://127.0.0.1:31001 is on sim1's host 'a', its sector"):
+        d.placed({"sector0": "a", "sector1": "b", "sim0": "a", "sim1": "a"}).validate()

@@ -98,7 +98,7 @@ class HostProcesses:
                 "tcp_port": 0 if self.tcp else None}
 
     def tcp_channel(self, bus: str) -> str:
-        """The socket:// channel of `bus` on its simulator (needs tcp=True)."""
+        """The socket:// channel of `bus` on its simulator (tcp=True, or a TCP deployment)."""
         sim, k = self.simulator_of(bus)
         urls = [c for c in sim.channels if tcp_port_of(c) is not None]
         return urls[k]

@@ -165,6 +165,13 @@ class Deployment:
                 require(name in names, f"simulator {sim.name}: unknown bus {name!r}")
         served = [n for sim in self.simulators for n in sim.buses]
         require(len(set(served)) == len(served), "a bus is served by two simulators")
+        sector_host = {s.name: s.host for s in self.sectors}
+        for sim in self.simulators:
+            for b in (b for b in self.buses if b.name in sim.buses and tcp_port_of(b.transport.channel) is not None):
+                # a simulator serves its TCP ports on its own loopback only
+                require(sector_host[b.sector] == sim.host,
+                        f"bus {b.name}: {b.transport.channel} is on {sim.name}'s host {sim.host!r}, its sector "
+                        f"{b.sector} on {sector_host[b.sector]!r}")
         require(self.diameter >= 0, f"diameter must be >= 0 m, got {self.diameter}")
         hosts = {h.name for h in self.hosts}
         require(len(hosts) == len(self.hosts), "host names must be distinct")
