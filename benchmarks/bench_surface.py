@@ -194,6 +194,7 @@ def e2e_case(diameter: float, sectors: int, rate: float, elevations, settle_time
     from hexapod_ros.deploy.run import RunOptions, run_surface
 
     bag_dir = tempfile.TemporaryDirectory(prefix="hexapod-bench-bag-") if record else None
+    bag_check = None
     t0 = time.monotonic()
     try:
         with ProcessMeter() as meter:
@@ -201,6 +202,10 @@ def e2e_case(diameter: float, sectors: int, rate: float, elevations, settle_time
                                        diameter=diameter, control_rate=rate, settle_timeout=settle_timeout,
                                        transport=transport, record=f"{bag_dir.name}/bag" if record else None,
                                        log=lambda *a: None))
+        if record:  # what the recorder kept of the sweep (soak_surface's check, the `mcap` library)
+            from soak_surface import _bag_check
+
+            bag_check = _bag_check(Path(bag_dir.name) / "bag", r["sweep_started_wall_s"], r["sweep_ended_wall_s"])
     finally:
         if bag_dir is not None:
             bag_dir.cleanup()
@@ -208,7 +213,7 @@ def e2e_case(diameter: float, sectors: int, rate: float, elevations, settle_time
     return {
         "path": f"real stack (sector processes, python-can slcan over {'TCP' if transport == 'tcp' else 'a pty'}, "
                 "simulator processes)",
-        "transport": transport, "recorded": record,
+        "transport": transport, "recorded": record, "bag": bag_check,
         "diameter_m": diameter, "masters": r["masters"], "sectors": sectors, "buses": len(r["buses"]),
         "simulators": r["simulators"], "control_rate_hz": rate, "control_period_s": 1.0 / rate,
         "startup_s": r["startup_s"], "cycle_s": [row["cycle_s"] for row in r["rows"]],

@@ -26,8 +26,8 @@ import threading
 import time
 from pathlib import Path
 
-from hexapod_ros.child_process import descendants, start_child, stop_process
-from hexapod_ros.deploy.host import HostProcesses
+from hexapod_ros.child_process import descendants, stop_process
+from hexapod_ros.deploy.host import HostProcesses, start_recorder
 from hexapod_ros.deploy.run import write_surface_yaml
 from hexapod_ros.sim.process import free_port_block
 from hexapod_ros.surface.deployment import SIM_TRANSPORTS, planned_bus_count, simulated
@@ -168,8 +168,7 @@ def main() -> int:
                     "masters": model.n_masters, "buses": len(deployment.buses), "cycles": [], "faults": []}
     try:
         if args.record:
-            recorder = start_child([sys.executable, "-m", "hexapod_ros.cli.main", "record", "-o", str(bag),
-                                    "-e", RECORD_ALL, "-d", f"{args.split:g}"], env=env, stdout=sys.stderr)
+            recorder = start_recorder(str(bag), RECORD_ALL, env, split_s=args.split, stdout=sys.stderr)
         host.start()
         session = SweepSession(model, str(write_surface_yaml(workdir, cfg)), [s.name for s in deployment.sectors],
                                [b.name for b in deployment.buses], check=host.check, log=log)

@@ -19,6 +19,20 @@ from hexapod_ros.child_process import start_child, stop_process
 from hexapod_ros.sim.process import SimDriverProcess
 from hexapod_ros.surface.deployment import MANAGER, RECORDER, Deployment, tcp_port_of
 
+#: The niceness of a surface's recorder: on a host it shares with sector processes it runs below
+#: their control loops, which then preempt it when a control step is due (the recorder buffers;
+#: a control step cannot wait). Measured: docs/surface.md, "Benchmarks".
+RECORDER_NICE = 10
+
+
+def start_recorder(bag: str, regex: str, env: dict | None = None, split_s: float = 0.0, **kwargs):
+    """The surface's recorder (`hexapod-ros record`), a child at RECORDER_NICE: every topic
+    matching `regex` to the bag directory `bag`, a new file every `split_s` s (0 = one file)."""
+    args = [sys.executable, "-m", "hexapod_ros.cli.main", "record", "-o", bag, "-e", regex]
+    if split_s:
+        args += ["-d", f"{split_s:g}"]
+    return start_child(args, nice=RECORDER_NICE, env=env, **kwargs)
+
 
 class HostError(RuntimeError):
     """A process of the host did not start; the message names it and its own last words."""
@@ -165,12 +179,17 @@ class HostProcesses:
             self._start_role(MANAGER, cli + ["surface", "manager", "--deployment", str(self.deployment_file)])
         if RECORDER in roles:
             self.record = str(record or default_bag_directory("surface"))
-            self._start_role(RECORDER, cli + ["record", "-o", self.record, "-e", record_regex or RECORD_ALL])
+            log = self._role_log(RECORDER)
+            self.roles[RECORDER] = start_recorder(self.record, record_regex or RECORD_ALL, self.env,
+                                                  stdout=sys.stderr, stderr=log)
 
-    def _start_role(self, name: str, args: list[str]) -> None:
+    def _role_log(self, name: str):
         log = self._log_file(name)
         self._sector_logs[name] = log
-        self.roles[name] = start_child(args, env=self.env, stdout=sys.stderr, stderr=log)
+        return log
+
+    def _start_role(self, name: str, args: list[str]) -> None:
+        self.roles[name] = start_child(args, env=self.env, stdout=sys.stderr, stderr=self._role_log(name))
 
     def start(self, record: str | None = None, record_regex: str = "") -> HostProcesses:
         try:

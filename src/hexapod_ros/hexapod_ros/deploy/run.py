@@ -18,9 +18,9 @@ from pathlib import Path
 
 import yaml
 
-from hexapod_ros.child_process import start_child, stop_process
+from hexapod_ros.child_process import stop_process
 from hexapod_ros.config_loading import default_config_path
-from hexapod_ros.deploy.host import HostProcesses
+from hexapod_ros.deploy.host import HostProcesses, start_recorder
 from hexapod_ros.sim.process import free_port_block
 from hexapod_ros.surface.deployment import RECORDER, Deployment, planned_bus_count, simulated
 
@@ -183,8 +183,7 @@ def run_surface(o: RunOptions, stop_flag=None) -> dict:
     try:
         if o.record:
             # its stdout (recording to / closed ...) to our stderr: --json keeps stdout to itself
-            recorder = start_child([sys.executable, "-m", "hexapod_ros.cli.main", "record", "-o", o.record,
-                                    "-e", regex], env=env, stdout=sys.stderr)
+            recorder = start_recorder(o.record, regex, env, stdout=sys.stderr)
         t_start = time.monotonic()
         host.start()
         if stop_flag is not None and stop_flag.is_set():
@@ -203,7 +202,9 @@ def run_surface(o: RunOptions, stop_flag=None) -> dict:
         result["startup_s"] = time.monotonic() - t_start
         log(f"{model.n_masters} masters up on {len(deployment.buses)} CAN buses in {len(deployment.sectors)} sector "
             f"process(es) after {result['startup_s']:.1f} s")
+        result["sweep_started_wall_s"] = time.time()  # for a bag check: what the sweep's recording must hold
         sweep(session, o.elevations, o.settle_timeout, result, log)
+        result["sweep_ended_wall_s"] = time.time()
         if o.hold:
             deadline = time.monotonic() + o.hold
             try:
