@@ -85,16 +85,19 @@ class MemoryMeter:
 
 def _bag_check(bag: Path, start: float, end: float) -> dict:
     """The bag read back by the `mcap` library message by message: messages per topic, what
-    rosbag2's metadata.yaml says it holds (the recorder's own count), and the gaps in each
-    master's joint_states between `start` and `end` (wall clock [s]): a driver publishes them at
-    every status round, so a gap of several rounds in the recording is a message lost (or a
-    driver that stalled), either way what the soak must show does not happen."""
+    rosbag2's metadata.yaml says it holds (the recorder's own count), and in each master's
+    joint_states published between `start` and `end` (wall clock [s]) the gaps by publish time: a
+    driver publishes them at every status round while moving and every rest period (0.5 s) at
+    rest, so a gap of several rounds is a message lost (or a driver that stalled), either way
+    what the soak must show does not happen. By receive (log) time the recording has gaps of
+    seconds where the recorder fell behind and then took the queued messages in a burst (its lag,
+    log minus publish time, reported apart): a late message, not a lost one."""
     import yaml
     from mcap.reader import make_reader
 
     counts: dict[str, int] = {}
-    last: dict[str, float] = {}
-    worst: dict[str, float] = {}
+    published: dict[str, list[float]] = {}
+    lags: list[float] = []
     meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     files = [bag / name for name in meta["relative_file_paths"]]  # in recording order (split files)
     for path in files:
@@ -102,13 +105,18 @@ def _bag_check(bag: Path, start: float, end: float) -> dict:
             for _, channel, message in make_reader(stream).iter_messages(log_time_order=False):
                 topic = channel.topic
                 counts[topic] = counts.get(topic, 0) + 1
-                t = message.log_time / 1e9
+                t = message.publish_time / 1e9
                 if topic.endswith("/joint_states") and start <= t <= end:
-                    if topic in last:
-                        worst[topic] = max(worst.get(topic, 0.0), t - last[topic])
-                    last[topic] = t
+                    published.setdefault(topic, []).append(t)
+                    lags.append((message.log_time - message.publish_time) / 1e9)
     listed = {e["topic_metadata"]["name"]: e["message_count"] for e in meta["topics_with_message_count"]}
+    worst = {}
+    for topic, times in published.items():  # publish times, in order: split files may interleave
+        times.sort()
+        if len(times) > 1:
+            worst[topic] = max(b - a for a, b in zip(times, times[1:]))
     gaps = sorted(worst.values())
+    lags.sort()
     return {"readable": True, "files": len(files), "messages": sum(counts.values()), "topics": len(counts),
             "metadata_message_count": meta["message_count"],
             # metadata.yaml lists every topic subscribed, those that got no message with count 0
@@ -118,7 +126,10 @@ def _bag_check(bag: Path, start: float, end: float) -> dict:
             "joint_states_topics": len(worst),  # with two or more messages between start and end
             "joint_states_topics_recorded": sum(1 for k in counts if k.endswith("/joint_states")),
             "joint_states_gap_max_s": gaps[-1] if gaps else None,
-            "joint_states_gap_p99_s": gaps[int(0.99 * (len(gaps) - 1))] if gaps else None}
+            "joint_states_gap_p99_s": gaps[int(0.99 * (len(gaps) - 1))] if gaps else None,
+            "recorder_lag_p50_s": lags[len(lags) // 2] if lags else None,
+            "recorder_lag_p99_s": lags[int(0.99 * (len(lags) - 1))] if lags else None,
+            "recorder_lag_max_s": lags[-1] if lags else None}
 
 
 def main() -> int:
