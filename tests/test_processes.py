@@ -255,23 +255,3 @@ def test_a_stop_that_hangs_prints_every_stack_and_exits_instead_of_waiting_for_a
     assert code == 1, err
     assert "Timeout" in err and "stop_io" in err, err
 
-
-def test_the_surface_recorder_runs_below_the_control_loops_it_shares_a_host_with(tmp_path):
-    """A sector's control step preempts the recorder (which buffers) when it is due: the recorder
-    is started RECORDER_NICE below its parent, the sectors and simulators at its priority."""
-    from hexapod_ros.child_process import stop_process
-    from hexapod_ros.deploy.host import RECORDER_NICE, start_recorder
-
-    own = os.getpriority(os.PRIO_PROCESS, 0)
-    recorder = start_recorder(str(tmp_path / "bag"), "^/nothing_here/", ros_env(), stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE)
-    try:
-        assert os.getpriority(os.PRIO_PROCESS, recorder.pid) == min(19, own + RECORDER_NICE)
-        assert RECORDER_NICE > 0
-        assert b"recording" in recorder.stdout.readline()  # up (a stop before its handler is a Ctrl-C at start)
-    finally:
-        code = stop_process(recorder, timeout=30.0)
-        err = recorder.stderr.read().decode(errors="replace")
-        recorder.stdout.close()
-        recorder.stderr.close()
-    assert code == 0, err

@@ -25,18 +25,11 @@ def follow_parent(parent_pid: int | None = None) -> None:
         os.kill(os.getpid(), signal.SIGTERM)
 
 
-def start_child(args: list[str], nice: int = 0, **kwargs) -> subprocess.Popen:
-    """subprocess.Popen(args) in its own session, ending when this process ends (see above);
-    `nice` > 0 runs it below this process's priority (os.nice in the child)."""
+def start_child(args: list[str], **kwargs) -> subprocess.Popen:
+    """subprocess.Popen(args) in its own session, ending when this process ends (see above)."""
     parent = os.getpid()
     kwargs.setdefault("start_new_session", True)
-
-    def in_child() -> None:
-        follow_parent(parent)
-        if nice:
-            os.nice(nice)
-
-    return subprocess.Popen(args, preexec_fn=in_child, **kwargs)
+    return subprocess.Popen(args, preexec_fn=lambda: follow_parent(parent), **kwargs)
 
 
 def stop_process(proc: subprocess.Popen, timeout: float = 10.0) -> int | None:

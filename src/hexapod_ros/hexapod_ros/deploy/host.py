@@ -19,19 +19,16 @@ from hexapod_ros.child_process import start_child, stop_process
 from hexapod_ros.sim.process import SimDriverProcess
 from hexapod_ros.surface.deployment import MANAGER, RECORDER, Deployment, tcp_port_of
 
-#: The niceness of a surface's recorder: on a host it shares with sector processes it runs below
-#: their control loops, which then preempt it when a control step is due (the recorder buffers;
-#: a control step cannot wait). Measured: docs/surface.md, "Benchmarks".
-RECORDER_NICE = 10
-
 
 def start_recorder(bag: str, regex: str, env: dict | None = None, split_s: float = 0.0, **kwargs):
-    """The surface's recorder (`hexapod-ros record`), a child at RECORDER_NICE: every topic
-    matching `regex` to the bag directory `bag`, a new file every `split_s` s (0 = one file)."""
+    """The surface's recorder (`hexapod-ros record`), a child at this process's priority (run
+    below the sectors, at nice 10, it lost messages at 10 Hz: docs/surface.md, "Benchmarks"):
+    every topic matching `regex` to the bag directory `bag`, a new file every `split_s` s (0 =
+    one file)."""
     args = [sys.executable, "-m", "hexapod_ros.cli.main", "record", "-o", bag, "-e", regex]
     if split_s:
         args += ["-d", f"{split_s:g}"]
-    return start_child(args, nice=RECORDER_NICE, env=env, **kwargs)
+    return start_child(args, env=env, **kwargs)
 
 
 class HostError(RuntimeError):
