@@ -127,6 +127,8 @@ def _bag_check(bag: Path, start: float, end: float) -> dict:
             "joint_states_topics_recorded": sum(1 for k in counts if k.endswith("/joint_states")),
             "joint_states_gap_max_s": gaps[-1] if gaps else None,
             "joint_states_gap_p99_s": gaps[int(0.99 * (len(gaps) - 1))] if gaps else None,
+            # which masters: a faulted one (the injected stalls) is told apart from a loss
+            "joint_states_gap_worst": sorted(((round(v, 2), k) for k, v in worst.items()), reverse=True)[:5],
             "recorder_lag_p50_s": lags[len(lags) // 2] if lags else None,
             "recorder_lag_p99_s": lags[int(0.99 * (len(lags) - 1))] if lags else None,
             "recorder_lag_max_s": lags[-1] if lags else None}
