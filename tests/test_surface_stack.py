@@ -125,6 +125,20 @@ def surface_over_tcp(tmp_path, rclpy_context):
         s.close()
 
 
+HOME = np.array([0, 0, 0.25, 0, 0, 0])
+
+
+def _every_master_reaches_its_offset_to_the_step(s: Surface) -> None:
+    """Each master commanded to `offset_of(k)` from home: its steps equal the inverse kinematics',
+    then it is idle."""
+    for k in range(N_MASTERS):
+        s.command(k, offset_of(k))
+    expected = {k: expected_steps(HOME + np.r_[offset_of(k), 0, 0, 0]) for k in range(N_MASTERS)}
+    assert s.until(lambda: all(s.steps(k) == expected[k] for k in range(N_MASTERS)), 120), \
+        {k: (s.state(k), s.steps(k), expected[k]) for k in range(N_MASTERS) if s.steps(k) != expected[k]}
+    assert s.until(lambda: all(s.state(k) == "idle" for k in range(N_MASTERS)), 60), s.status
+
+
 def offset_of(k) -> np.ndarray:
     return np.array([0.0005 * (k % 4), -0.0003 * (k % 3), 0.0002 * k])
 
@@ -137,13 +151,7 @@ def test_a_reduced_surface_on_its_real_stack(surface):
     listener = threading.Thread(target=_listen, args=(s.host.tcp_channel("can0"), frames, stop), daemon=True)
     listener.start()
     # 1. targets reached to the step
-    for k in range(N_MASTERS):
-        s.command(k, offset_of(k))
-    home = np.array([0, 0, 0.25, 0, 0, 0])
-    expected = {k: expected_steps(home + np.r_[offset_of(k), 0, 0, 0]) for k in range(N_MASTERS)}
-    assert s.until(lambda: all(s.steps(k) == expected[k] for k in range(N_MASTERS)), 120), \
-        {k: (s.state(k), s.steps(k), expected[k]) for k in range(N_MASTERS) if s.steps(k) != expected[k]}
-    assert s.until(lambda: all(s.state(k) == "idle" for k in range(N_MASTERS)), 60), s.status
+    _every_master_reaches_its_offset_to_the_step(s)
     stop.set()
     listener.join(10)
     _check_frames_decode_with_the_bus_dbc(frames)
@@ -158,7 +166,7 @@ def test_a_reduced_surface_on_its_real_stack(surface):
     s.command(stalled, [0, 0, 0.002])
     s.command(neighbour, [0, 0, 0.001])
     assert s.until(lambda: s.state(stalled) == "fault", 60), s.status.get(stalled)
-    target = expected_steps(home + np.r_[0, 0, 0.001, 0, 0, 0])
+    target = expected_steps(HOME + np.r_[0, 0, 0.001, 0, 0, 0])
     assert s.until(lambda: s.steps(neighbour) == target and s.state(neighbour) == "idle", 60)
     assert all(s.state(k) == "idle" for k in range(N_MASTERS) if k != stalled), s.status
 
@@ -172,20 +180,13 @@ def test_a_reduced_surface_over_tcp_reaches_its_targets_and_rejoins_a_restarted_
     s = surface_over_tcp
     assert all(b.transport.channel.startswith("socket://127.0.0.1:") for b in s.deployment.buses)
     assert s.until(lambda: all(s.state(k) == "idle" for k in range(N_MASTERS)), 120), s.status
-    for k in range(N_MASTERS):
-        s.command(k, offset_of(k))
-    home = np.array([0, 0, 0.25, 0, 0, 0])
-    expected = {k: expected_steps(home + np.r_[offset_of(k), 0, 0, 0]) for k in range(N_MASTERS)}
-    assert s.until(lambda: all(s.steps(k) == expected[k] for k in range(N_MASTERS)), 120), \
-        {k: (s.state(k), s.steps(k), expected[k]) for k in range(N_MASTERS) if s.steps(k) != expected[k]}
-    assert s.until(lambda: all(s.state(k) == "idle" for k in range(N_MASTERS)), 60), s.status
+    _every_master_reaches_its_offset_to_the_step(s)
     _a_dead_simulator_faults_its_buses_only_and_they_rejoin(s, exclude=set())
 
 
 def _a_dead_simulator_faults_its_buses_only_and_they_rejoin(s: Surface, exclude: set) -> None:
     """Kill simulator 1: exactly the hexapods of its buses fault (the others, but `exclude`, stay
     idle); restarted, its axes at home, a recover brings each back without moving it; one moves."""
-    home = np.array([0, 0, 0.25, 0, 0, 0])
     victim = s.deployment.simulators[1]
     victim_buses = set(victim.buses)
     on_victim = {k for k in range(N_MASTERS) if s.bus_of(k).name in victim_buses}
@@ -201,7 +202,7 @@ def _a_dead_simulator_faults_its_buses_only_and_they_rejoin(s: Surface, exclude:
     assert all(s.steps(k) == [0] * 6 for k in on_victim)  # nothing moved on recovery
     k = min(on_victim)
     s.command(k, [0.001, 0, 0])
-    assert s.until(lambda: s.steps(k) == expected_steps(home + np.r_[0.001, 0, 0, 0, 0, 0]), 60)
+    assert s.until(lambda: s.steps(k) == expected_steps(HOME + np.r_[0.001, 0, 0, 0, 0, 0]), 60)
 
 
 def _listen(channel: str, frames: list, stop: threading.Event) -> None:
