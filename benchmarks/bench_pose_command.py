@@ -168,33 +168,36 @@ class Operator(_Helper):
         super().__init__("--operate")
         self.published: dict[int, float] = {}
         self.states: list[tuple[float, str]] = []
+        # the waits below sleep until a line comes instead of polling: a thread of this process
+        # waking every millisecond took the interpreter lock from the bringup it measures
+        self._changed = threading.Condition()
         self._reader.start()
 
     def _read(self) -> None:
         for line in self.proc.stdout:
             kind, *rest = line.split()
-            if kind == "pub":
-                self.published[int(rest[0])] = float(rest[1])
-            elif kind == "status":
-                self.states.append((float(rest[0]), rest[1]))
+            with self._changed:
+                if kind == "pub":
+                    self.published[int(rest[0])] = float(rest[1])
+                elif kind == "status":
+                    self.states.append((float(rest[0]), rest[1]))
+                self._changed.notify_all()
 
     def publish(self, move: int, z: float, timeout: float = 10.0) -> float:
         self.send(f"{move} {z}")
-        end = time.monotonic() + timeout
-        while move not in self.published and time.monotonic() < end:
-            time.sleep(0.001)
+        with self._changed:
+            self._changed.wait_for(lambda: move in self.published, timeout)
         return self.published[move]
 
+    def _idle_since(self, since: float) -> float | None:
+        moving = [t for t, s in self.states if t >= since and s == "moving"]
+        idle = [t for t, s in self.states if moving and t > moving[0] and s == "idle"]
+        return idle[0] if idle else None
+
     def wait_idle(self, since: float, timeout: float) -> float | None:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            states = list(self.states)
-            moving = [t for t, s in states if t >= since and s == "moving"]
-            idle = [t for t, s in states if moving and t > moving[0] and s == "idle"]
-            if idle:
-                return idle[0]
-            time.sleep(0.005)
-        return None
+        with self._changed:
+            self._changed.wait_for(lambda: self._idle_since(since) is not None, timeout)
+            return self._idle_since(since)
 
 
 class Observer(_Helper):

@@ -29,7 +29,7 @@ from can.interfaces.slcan import slcanBus
 from hexapod_ros.protocol import AxisState, AxisStatus, Fault, StepperCodec
 from hexapod_ros.protocol.codec import load_database
 from hexapod_ros.protocol.frames import FrameArray
-from hexapod_ros.protocol.slcan import format_frames, parse_lines
+from hexapod_ros.protocol.slcan import _format_arrays, _format_rows, _parse_arrays, _parse_rows, format_frames, parse_lines
 
 
 def best_of(fn, repeats: int) -> float:
@@ -139,6 +139,22 @@ def bench_slcan(n: int, repeats: int) -> dict:
     return {k: round(v) for k, v in results.items()}
 
 
+def bench_slcan_small(repeats: int) -> dict:
+    """Microseconds per call of the two forms of the SLCAN line code on small batches (one
+    hexapod's six frames up to a few hexapods'): where `slcan.SMALL_READ` / `SMALL_BATCH` switch."""
+    codec = StepperCodec()
+    out = {}
+    calls = 200
+    for n in (6, 12, 24, 48, 64, 96):
+        frames, _, _ = _statuses(codec, n)
+        lines = format_frames(frames)
+        us = {name: round(best_of(lambda f=f, a=a: [f(*a) for _ in range(calls)], repeats) / calls * 1e6, 1)
+              for name, f, a in (("parse_rows_us", _parse_rows, (lines, 0.0)), ("parse_arrays_us", _parse_arrays, (lines, 0.0)),
+                                 ("format_rows_us", _format_rows, (frames,)), ("format_arrays_us", _format_arrays, (frames,)))}
+        out[str(n)] = {"bytes": len(lines), **us}
+    return out
+
+
 _WRITER = """
 import os, sys
 fd, total = int(sys.argv[1]), int(sys.argv[2])
@@ -208,6 +224,7 @@ def main() -> None:
                 "pty_read: frames per wall second and the reader's CPU per frame",
         "codec": bench_codec(args.batch, repeats),
         "slcan_lines": bench_slcan(args.batch, repeats),
+        "slcan_small_batches": bench_slcan_small(repeats),
         "pty_read": bench_pty(20_000 if args.quick else 100_000),  # a multiple of 1000
     }
     print(json.dumps(out, indent=2))

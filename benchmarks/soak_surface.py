@@ -39,6 +39,7 @@ class MemoryMeter:
     def __init__(self, period: float = 10.0) -> None:
         self.period = period
         self.samples: list[tuple[float, dict[int, tuple[str, int]]]] = []
+        self._commands: dict[tuple[int, str], str] = {}  # (pid, command line) -> the one string kept
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self._run, daemon=True)
 
@@ -59,7 +60,11 @@ class MemoryMeter:
     def _run(self) -> None:
         t0 = time.monotonic()
         while not self.stop.is_set():
-            self.samples.append((time.monotonic() - t0, self._descendants()))
+            # each process's command line kept once, not once per sample: a simulator's is ~2 kB,
+            # and the meter's own growth showed in the process it measures (the manager's)
+            sample = {pid: (self._commands.setdefault((pid, cmd), cmd), rss)
+                      for pid, (cmd, rss) in self._descendants().items()}
+            self.samples.append((time.monotonic() - t0, sample))
             self.stop.wait(self.period)
 
     def summary(self, after: float = 60.0, every: float = 300.0) -> list[dict]:

@@ -65,6 +65,15 @@ def test_inverse_batch_equals_rowwise():
         np.testing.assert_allclose(q, reference_inverse(pose), atol=1e-14)
 
 
+
+def test_margins_and_lengths_are_limit_margins_and_inverse_in_one_pass():
+    rng = np.random.default_rng(2)
+    poses = HOME + rng.uniform(-1, 1, (40, 6)) * [0.02, 0.02, 0.02, 0.1, 0.1, 0.1]  # some outside the limits
+    margins, lengths = HX.margins_and_lengths(poses)
+    np.testing.assert_array_equal(margins, HX.limit_margins(poses))
+    np.testing.assert_array_equal(lengths, HX.inverse(poses))
+    assert (margins < 0).any() and (margins >= 0).all(axis=1).any()
+
 # ------------------------------------------------------------------ decoupling identities
 @given(st.floats(-0.01, 0.011))
 def test_pure_z_changes_only_vertical_actuators_by_exactly_dz(dz):

@@ -25,7 +25,19 @@ from hexapod_ros.protocol import (
 from hexapod_ros.protocol.codec import load_database
 from hexapod_ros.protocol.compiled import CompiledMessage, compile_database
 from hexapod_ros.protocol.frames import FrameArray
-from hexapod_ros.protocol.slcan import FD_DLC_BYTES, format_frame, format_frames, parse_frame, parse_lines
+from hexapod_ros.protocol.slcan import (
+    FD_DLC_BYTES,
+    SMALL_BATCH,
+    SMALL_READ,
+    _format_arrays,
+    _format_rows,
+    _parse_arrays,
+    _parse_rows,
+    format_frame,
+    format_frames,
+    parse_frame,
+    parse_lines,
+)
 
 codec = StepperCodec()
 ROWS = 400
@@ -529,3 +541,45 @@ def test_format_refuses_frames_without_a_line():
     with pytest.raises(ValueError):
         format_frame(can.Message(arbitration_id=1, data=bytes(10), is_fd=True, is_extended_id=False))
     assert format_frames(FrameArray.empty()) == b""
+
+
+def _same_read(a, b) -> bool:
+    return (a.frames == b.frames and a.bad_lines == b.bad_lines and a.other_lines == b.other_lines
+            and a.rest == b.rest and a.frames.data.shape[1] == b.frames.data.shape[1])
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_line_by_line_and_the_array_forms_parse_every_buffer_alike(seed):
+    """Small reads are parsed line by line, large ones with numpy (slcan.SMALL_READ): the same
+    frames, bad lines, other lines and tail for random mixes of good, malformed, reply and cut lines."""
+    rng = np.random.default_rng(40 + seed)
+    pool = [format_frame(m) for m in _random_messages(rng, 60)] + [b + b"\r" for b in BAD_LINES] + [
+        b"\r", b"\x07", b"V1013\r", b"F00\r", b"x123\r", b"t1232AA\x07", b"t2ab2deAD\r", b"T0a0b0c0d1fF\r"]
+    for _ in range(150):
+        picks = rng.integers(0, len(pool), int(rng.integers(0, 12)))
+        buffer = b"".join(pool[int(k)] for k in picks)
+        buffer = buffer[:int(rng.integers(0, len(buffer) + 1))] if rng.random() < 0.3 else buffer
+        rows, arrays = _parse_rows(buffer, 3.0), _parse_arrays(buffer, 3.0)
+        assert _same_read(rows, arrays), buffer
+    big = b"".join(pool) * 3
+    assert len(big) > SMALL_READ and _same_read(parse_lines(big), _parse_rows(big, 0.0))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_line_by_line_and_the_array_forms_format_every_batch_alike(seed):
+    """Small batches are formatted line by line, large ones with numpy (slcan.SMALL_BATCH): the
+    same bytes, and the same refusal naming the same frame."""
+    rng = np.random.default_rng(50 + seed)
+    for _ in range(60):
+        frames = FrameArray.from_messages(_random_messages(rng, int(rng.integers(2, 2 * SMALL_BATCH))))
+        assert _format_rows(frames) == _format_arrays(frames)
+        row = int(rng.integers(0, len(frames)))
+        if rng.random() < 0.5:
+            frames.ids[row] = int(rng.choice([-1, 0x800 if not frames.extended[row] else 0x20000000]))
+        else:
+            frames.length[row] = int(rng.choice([9, 10, 65, -1])) if frames.fd[row] or rng.random() < 0.5 else 9
+        with pytest.raises(ValueError) as rows_error:
+            _format_rows(frames)
+        with pytest.raises(ValueError) as arrays_error:
+            _format_arrays(frames)
+        assert str(rows_error.value) == str(arrays_error.value)

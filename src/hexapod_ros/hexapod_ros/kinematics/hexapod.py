@@ -116,20 +116,32 @@ class Hexapod:
         return unbatch(np.arctan2(sy - self._by, sx - self._bx), single)
 
     # ----------------------------------------------------------------- limits
-    def deviations(self, poses) -> np.ndarray:
-        """(N,6) poses -> (N,10) signed deviations from home of every limited quantity."""
-        arr, _ = as_batch(poses, 6, "poses")
+    def _lengths_and_deviations(self, arr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(N,6) poses -> actuator lengths (N,6) and (N,10) deviations: the limits need the lengths
+        anyway, so a caller wanting both (a planned path) gets them from one pass."""
         sx, sy, sz = self._joint_xyz(arr)
         q = np.concatenate([sz, np.hypot(sx - self._bx, sy - self._by)], axis=1)
         psi = np.arctan2(sy - self._by, sx - self._bx)
         # platform tilt: angle between platform z and base z, cos = R22 = cos(pitch) cos(roll)
         tilt = np.arccos(np.clip(np.cos(arr[:, 3]) * np.cos(arr[:, 4]), -1.0, 1.0))
-        return self.limits.deviations(q, psi, tilt)
+        return q, self.limits.deviations(q, psi, tilt)
+
+    def deviations(self, poses) -> np.ndarray:
+        """(N,6) poses -> (N,10) signed deviations from home of every limited quantity."""
+        arr, _ = as_batch(poses, 6, "poses")
+        return self._lengths_and_deviations(arr)[1]
 
     def limit_margins(self, poses) -> np.ndarray:
         """(6,) or (N,6) poses -> (10,) or (N,10) margins [m or rad], negative = violated."""
         arr, single = as_batch(poses, 6, "poses")
         return unbatch(self.limits.margins(self.deviations(arr)), single)
+
+    def margins_and_lengths(self, poses) -> tuple[np.ndarray, np.ndarray]:
+        """(N,6) poses -> (N,10) limit margins (`limit_margins`) and (N,6) actuator lengths
+        (`inverse`), in one pass."""
+        arr, _ = as_batch(poses, 6, "poses")
+        q, deviations = self._lengths_and_deviations(arr)
+        return self.limits.margins(deviations), q
 
     def within_limits(self, poses) -> np.ndarray:
         """(6,) or (N,6) poses -> bool or (N,) bool: every limit respected."""

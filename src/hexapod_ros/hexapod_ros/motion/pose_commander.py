@@ -361,7 +361,10 @@ def plan_moves(commands: list[tuple[PoseCommander, np.ndarray]], now: float) -> 
 
 
 def _plan_group(hexapod: Hexapod, config: PoseCommandConfig, group, results: list, now: float) -> None:
-    """plan_moves for commanders of one hexapod model and configuration."""
+    """plan_moves for commanders of one hexapod model and configuration. The targets are checked
+    first, in one call (a target far outside would otherwise be sampled along a path of any
+    length); then every sample of every path goes through the limits and the inverse kinematics
+    in one more (one pass serves both)."""
     outside = (hexapod.limit_margins(np.stack([t for _, _, t in group])) < 0).any(axis=1)
     planned = []
     for (i, c, target), bad in zip(group, outside):
@@ -378,8 +381,7 @@ def _plan_group(hexapod: Hexapod, config: PoseCommandConfig, group, results: lis
         planned.append((i, c, target, move, times, poses))
     if not planned:
         return
-    poses = np.concatenate([p for *_, p in planned])
-    margins, lengths = hexapod.limit_margins(poses), hexapod.inverse(poses)
+    margins, lengths = hexapod.margins_and_lengths(np.concatenate([p for *_, p in planned]))
     at = 0
     for i, c, target, move, times, own in planned:
         span = slice(at, at + len(own))

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections import deque
 from dataclasses import replace
 
 from rclpy.parameter import Parameter
@@ -29,6 +30,11 @@ from hexapod_ros.nodes.spinning import ros_arguments, run_nodes
 from hexapod_ros.surface.deployment import Deployment
 
 STATUS_PERIOD = 0.5  # [s] longest a master of a sector is silent at rest (status and pose each)
+#: Latencies each bus driver of a sector keeps (DriverNode.metrics). Its own 100,000 are for
+#: bench_driver.py, which reads the deques of a DriverNode in its own process; nobody reads a
+#: sector's. A sector's bus appends one per joint_states published (~2,500 a minute at 10 Hz),
+#: 32 bytes each: a soak's sectors grew ~0.3 MB a minute for the first ~40 minutes by these alone.
+SECTOR_LATENCIES_KEPT = 1000
 
 
 def sector_configs(deployment: Deployment, hexapod_config: str = "",
@@ -74,6 +80,9 @@ def build_sector(deployment: Deployment, sector: str, context, hexapod_config: s
                               Parameter("planned_update_rate", value=float(deployment.control_rate)),
                               Parameter("hexapod_config", value=str(hexapod_config))])
                for bus in buses]
+    for driver in drivers:  # bounded to what a sector needs (SECTOR_LATENCIES_KEPT), not hours of samples
+        driver.metrics.command_latency = deque(maxlen=SECTOR_LATENCIES_KEPT)
+        driver.metrics.status_latency = deque(maxlen=SECTOR_LATENCIES_KEPT)
 
     def start() -> bool:
         return all(autostart(d) for d in drivers)

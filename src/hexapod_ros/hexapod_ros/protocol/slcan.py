@@ -19,6 +19,8 @@ for tests; they follow the same rules (tested line for line against the batch fo
 """
 from __future__ import annotations
 
+import binascii
+import re
 import time
 from dataclasses import dataclass, field
 
@@ -72,10 +74,82 @@ class SlcanRead:
     rest: bytes = b""  # an incomplete last line (no CR yet): pass it back in front of the next read
 
 
+#: a read of at most this many bytes (~45 classic lines) is parsed line by line, a batch of at
+#: most SMALL_BATCH frames formatted line by line: below these sizes numpy's fixed cost per call
+#: (some 40 array operations) is more than Python's per line. benchmarks/bench_protocol.py,
+#: "slcan_small_batches", on the 2-core machine: six 8-byte frames (one hexapod's command or
+#: status set) parsed in 39 us line by line against 199 us with arrays, formatted in 13 us against
+#: 158 us; the two break even near 64 lines read and 96 frames formatted. Both forms follow the
+#: same rules and are tested against each other line for line (tests/test_protocol_batch.py).
+SMALL_READ = 1024
+SMALL_BATCH = 64
+
+
 def parse_lines(buffer: bytes, timestamp: float | None = None) -> SlcanRead:
     """Bytes of CR-terminated lines (BEL alone is a reply line) -> SlcanRead; the frames are stamped
     `timestamp` [s] (default time.time())."""
     stamp = time.time() if timestamp is None else timestamp
+    if len(buffer) <= SMALL_READ:
+        return _parse_rows(bytes(buffer), stamp)
+    return _parse_arrays(buffer, stamp)
+
+
+_TERMINATED_LINE = re.compile(rb"[^\r\a]*[\r\a]")
+_HEX_BYTES = b"0123456789ABCDEFabcdef"
+_HEX_DIGIT = {c: int(chr(c), 16) for c in _HEX_BYTES}
+_ROW_FD, _ROW_BRS, _ROW_EXTENDED, _ROW_REMOTE = (frozenset(k) for k in (b"dDbB", b"bB", b"TRDB", b"rR"))
+_ROW_FRAME_KINDS = frozenset(_FRAME_KINDS)
+
+
+def _parse_rows(buffer: bytes, stamp: float) -> SlcanRead:
+    """parse_lines line by line (small reads; the rules of `_parse_arrays`, one line at a time)."""
+    ids, lengths, payloads, kinds, bad, other = [], [], [], [], [], []
+    end = 0
+    for match in _TERMINATED_LINE.finditer(buffer):
+        line = match.group()
+        end = match.end()
+        first = line[0]
+        if first not in _ROW_FRAME_KINDS:  # an empty line's first character is its terminator
+            other.append(line)
+            continue
+        body = line[:-1]
+        extended = first in _ROW_EXTENDED
+        id_len = 8 if extended else 3
+        fd, remote = first in _ROW_FD, first in _ROW_REMOTE
+        dlc = _HEX_DIGIT.get(body[1 + id_len], -1) if len(body) >= 2 + id_len else -1
+        if line[-1] != CR or len(body) > MAX_LINE or dlc < 0 or (not fd and dlc > 8):
+            bad.append(line)
+            continue
+        nbytes = FD_DLC_BYTES[dlc] if fd else dlc
+        count = 0 if remote else nbytes
+        id_text, payload = body[1:1 + id_len], body[2 + id_len:]
+        if (len(body) != 2 + id_len + 2 * count or id_text.translate(None, _HEX_BYTES)
+                or payload.translate(None, _HEX_BYTES)):
+            bad.append(line)
+            continue
+        ident = int(id_text, 16)
+        if ident > (MAX_EXTENDED_ID if extended else MAX_STANDARD_ID):
+            bad.append(line)
+            continue
+        ids.append(ident)
+        lengths.append(dlc if remote else nbytes)
+        payloads.append(binascii.unhexlify(payload))
+        kinds.append(first)
+    rest = buffer[end:]
+    n = len(ids)
+    if not n:
+        return SlcanRead(FrameArray.empty(stamp), bad, other, rest)
+    width = max(CLASSIC_WIDTH, max(len(p) for p in payloads))
+    data = np.frombuffer(bytearray(b"".join(p.ljust(width, b"\0") for p in payloads)), np.uint8).reshape(n, width)
+    frames = FrameArray(np.array(ids, np.int64), data, np.array(lengths, np.int64),
+                        np.array([k in _ROW_FD for k in kinds], bool), np.array([k in _ROW_BRS for k in kinds], bool),
+                        np.array([k in _ROW_EXTENDED for k in kinds], bool),
+                        np.array([k in _ROW_REMOTE for k in kinds], bool), stamp)
+    return SlcanRead(frames, bad, other, rest)
+
+
+def _parse_arrays(buffer: bytes, stamp: float) -> SlcanRead:
+    """parse_lines with numpy over the whole buffer (large reads)."""
     buf = np.frombuffer(buffer, np.uint8)
     term = np.flatnonzero((buf == CR) | (buf == BEL))
     if term.size == 0:
@@ -171,6 +245,43 @@ def format_frames(frames: FrameArray) -> bytes:
     n = len(frames)
     if n == 0:
         return b""
+    if n <= SMALL_BATCH:
+        return _format_rows(frames)
+    return _format_arrays(frames)
+
+
+_FD_CODE_OF = {count: code for code, count in enumerate(FD_DLC_BYTES)}
+
+
+def _format_rows(frames: FrameArray) -> bytes:
+    """format_frames line by line (small batches; the rules of `_format_arrays`)."""
+    width = frames.data.shape[1]
+    raw = frames.data.tobytes()
+    out = []
+    rows = zip(frames.ids.tolist(), frames.length.tolist(), frames.fd.tolist(), frames.brs.tolist(),
+               frames.extended.tolist(), frames.remote.tolist())
+    for row, (ident, length, fd, brs, extended, remote) in enumerate(rows):
+        if not 0 <= ident <= (MAX_EXTENDED_ID if extended else MAX_STANDARD_ID):
+            raise ValueError(f"frame {row} has no SLCAN line: identifier 0x{ident:X} out of range")
+        if (length not in _FD_CODE_OF or remote) if fd else not 0 <= length <= 8:
+            raise ValueError(f"frame {row} has no SLCAN line: {'CAN FD ' if fd else ''}"
+                             f"{'remote ' if remote else ''}frame of {length} bytes")
+        head = f"{ident:08X}" if extended else f"{ident:03X}"
+        if remote:
+            out.append(f"{'R' if extended else 'r'}{head}{length:d}\r")
+            continue
+        data = raw[row * width:row * width + length].hex().upper()
+        if fd:
+            kind = ("B" if brs else "D") if extended else ("b" if brs else "d")
+            out.append(f"{kind}{head}{_FD_CODE_OF[length]:X}{data}\r")
+        else:
+            out.append(f"{'T' if extended else 't'}{head}{length:d}{data}\r")
+    return "".join(out).encode("ascii")
+
+
+def _format_arrays(frames: FrameArray) -> bytes:
+    """format_frames with numpy over the whole batch (large batches)."""
+    n = len(frames)
     id_len, data_bytes, dlc_char = _frame_shape(frames)
     line_len = 3 + id_len + 2 * data_bytes
     offsets = np.zeros(n, np.int64)
