@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import selectors
 import socket
@@ -87,11 +88,15 @@ def observe(port: int) -> int:
 
 
 def operate() -> int:
-    """The operator: `K Z` on stdin publishes pose_cmd z = Z [m] (home frame) and prints
-    `pub K t`; every status the pose-command node publishes prints `status t state`."""
+    """The operator: `K Z` on stdin publishes pose_cmd z = Z [m] (home frame); `report` prints
+    `pub K t` for every pose_cmd published since the last report, then `end`; every status the
+    pose-command node publishes prints `status t state`. The publish times are reported only when
+    asked: a line at each publish woke a thread of the measured process in the middle of what it
+    measured. The executor spins in a thread of its own and stdin is read blocking (no polling)."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticStatus
     from geometry_msgs.msg import PoseStamped
+    from rclpy.experimental import EventsExecutor
 
     from hexapod_msgs_py.qos import COMMAND_QOS, STATUS_QOS
 
@@ -101,34 +106,29 @@ def operate() -> int:
     node.create_subscription(DiagnosticStatus, "/hexapod/status",
                              lambda m: print("status", time.monotonic(), m.message.split(":")[0], flush=True),
                              STATUS_QOS)
-    from rclpy.experimental import EventsExecutor
-
     executor = EventsExecutor()
     executor.add_node(node)
-    sel = selectors.DefaultSelector()
-    sel.register(sys.stdin.fileno(), selectors.EVENT_READ)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    published: list[tuple[int, float]] = []
     print("ready", flush=True)
-    buffer = b""
-    while True:
-        executor.spin_once(timeout_sec=0.0)
-        if not sel.select(0.002):
+    for line in sys.stdin:
+        words = line.split()
+        if words == ["report"]:
+            print("".join(f"pub {k} {t}\n" for k, t in published) + "end", flush=True)
+            published.clear()
             continue
-        chunk = os.read(sys.stdin.fileno(), 4096)
-        if not chunk:
-            break
-        buffer += chunk
-        *lines, buffer = buffer.split(b"\n")
-        for line in lines:
-            k, z = line.split()
-            msg = PoseStamped()
-            msg.header.frame_id = "hexapod_home"
-            msg.header.stamp = node.get_clock().now().to_msg()
-            msg.pose.position.z = float(z)
-            msg.pose.orientation.w = 1.0
-            t0 = time.monotonic()
-            pub.publish(msg)
-            print("pub", int(k), t0, flush=True)
+        k, z = words
+        msg = PoseStamped()
+        msg.header.frame_id = "hexapod_home"
+        msg.header.stamp = node.get_clock().now().to_msg()
+        msg.pose.position.z = float(z)
+        msg.pose.orientation.w = 1.0
+        t0 = time.monotonic()
+        pub.publish(msg)
+        published.append((int(k), t0))
     executor.shutdown()
+    spinner.join(timeout=5)
     node.destroy_node()
     rclpy.shutdown()
     return 0
@@ -171,6 +171,7 @@ class Operator(_Helper):
         # the waits below sleep until a line comes instead of polling: a thread of this process
         # waking every millisecond took the interpreter lock from the bringup it measures
         self._changed = threading.Condition()
+        self._reports = 0
         self._reader.start()
 
     def _read(self) -> None:
@@ -181,13 +182,23 @@ class Operator(_Helper):
                     self.published[int(rest[0])] = float(rest[1])
                 elif kind == "status":
                     self.states.append((float(rest[0]), rest[1]))
+                elif kind == "end":
+                    self._reports += 1
                 self._changed.notify_all()
 
-    def publish(self, move: int, z: float, timeout: float = 10.0) -> float:
+    def publish(self, move: int, z: float) -> float:
+        """Publish; returns a time just before it (the operator reports the exact one later)."""
+        t = time.monotonic()
         self.send(f"{move} {z}")
+        return t
+
+    def report(self, timeout: float = 10.0) -> dict[int, float]:
+        """The publish time of every pose_cmd so far."""
         with self._changed:
-            self._changed.wait_for(lambda: move in self.published, timeout)
-        return self.published[move]
+            seen = self._reports
+            self.send("report")
+            self._changed.wait_for(lambda: self._reports > seen, timeout)
+            return dict(self.published)
 
     def _idle_since(self, since: float) -> float | None:
         moving = [t for t, s in self.states if t >= since and s == "moving"]
@@ -269,22 +280,21 @@ def main() -> int:
             time.sleep(0.05)
         time.sleep(1.0)  # discovery both ways (the operator's reader of the status as well)
 
-        published_at: dict[int, float] = {}
         for k in range(args.moves):
             time.sleep(0.3)  # the previous move's last frames are through the observer
             current["move"] = k
             observer.arm(k)
-            published_at[k] = operator.publish(k, 0.0002 * ((k % 2) + 1))
-            operator.wait_idle(published_at[k], 10)
-        moves = [k for k in published_at if k in observer.seen and k in callback_at and k in written_at]
+            operator.wait_idle(operator.publish(k, 0.0002 * ((k % 2) + 1)), 10)
         # settle: home (z = 0) -> 10 mm
         current["move"] = -2
-        t0 = operator.publish(-2, 0.0)
-        operator.wait_idle(t0, 10)
+        operator.wait_idle(operator.publish(-2, 0.0), 10)
         time.sleep(0.3)
         current["move"] = -3
-        t0 = operator.publish(-3, 0.010)
-        t_idle = operator.wait_idle(t0, 20)
+        t_idle = operator.wait_idle(operator.publish(-3, 0.010), 20)
+        published_at = operator.report()
+        t0 = published_at.get(-3, math.nan)
+        moves = [k for k in range(args.moves) if k in published_at and k in observer.seen and k in callback_at
+                 and k in written_at]
         cfg = pose_node.config
         duration = plan_straight_move(np.zeros(6), [0, 0, 0.010, 0, 0, 0], cfg.motion_limits).duration
         print(json.dumps({

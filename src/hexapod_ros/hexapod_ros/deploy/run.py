@@ -59,6 +59,20 @@ def write_surface_yaml(directory: Path, model_cfg) -> Path:
     return path
 
 
+def write_simulated(workdir: Path, n_masters: int, control_rate: float, transport: str = "pty", sectors: int = 2,
+                    simulators: int = 2, max_bus_load: float = 0.5) -> tuple[Deployment, Path]:
+    """The simulated deployment of `n_masters` (surface.deployment.simulated; over TCP on a block
+    of ports free now), written to `workdir`/deployment.yaml: the deployment and its file."""
+    port = 0
+    if transport == "tcp":
+        port = free_port_block(planned_bus_count(n_masters, control_rate, max_bus_load))
+    deployment = simulated(n_masters, workdir / "links", control_rate, sectors, simulators, max_bus_load,
+                           transport=transport, tcp_port=port)
+    path = workdir / "deployment.yaml"
+    path.write_text(deployment.to_yaml())
+    return deployment, path
+
+
 def sweep(session, elevations, settle_timeout: float, result: dict, log=print) -> None:
     """The elevation sweep of a running surface (nodes/surface_sweep.SweepSession): per elevation
     a row in result["rows"], then the control-step and bus totals and the manager's update times."""
@@ -158,13 +172,8 @@ def run_surface(o: RunOptions, stop_flag=None) -> dict:
         deployment = Deployment.from_yaml(o.deployment)
         deployment_file = Path(o.deployment)
     else:
-        port = 0
-        if o.transport == "tcp":
-            port = free_port_block(planned_bus_count(model.n_masters, o.control_rate, o.max_bus_load))
-        deployment = simulated(model.n_masters, workdir / "links", o.control_rate, o.sectors, o.simulators,
-                               o.max_bus_load, transport=o.transport, tcp_port=port)
-        deployment_file = workdir / "deployment.yaml"
-        deployment_file.write_text(deployment.to_yaml())
+        deployment, deployment_file = write_simulated(workdir, model.n_masters, o.control_rate, o.transport,
+                                                      o.sectors, o.simulators, o.max_bus_load)
     deployment.check_covers(model.n_masters)
     surface_yaml = write_surface_yaml(workdir, cfg)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
