@@ -108,7 +108,13 @@ def operate() -> int:
                              STATUS_QOS)
     executor = EventsExecutor()
     executor.add_node(node)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
+    done = threading.Event()
+
+    def spin() -> None:  # spin_once with a timeout blocks (EventsExecutor.spin() here kept a core busy)
+        while not done.is_set():
+            executor.spin_once(timeout_sec=0.1)
+
+    spinner = threading.Thread(target=spin, daemon=True)
     spinner.start()
     published: list[tuple[int, float]] = []
     print("ready", flush=True)
@@ -127,8 +133,9 @@ def operate() -> int:
         t0 = time.monotonic()
         pub.publish(msg)
         published.append((int(k), t0))
-    executor.shutdown()
+    done.set()
     spinner.join(timeout=5)
+    executor.shutdown()
     node.destroy_node()
     rclpy.shutdown()
     return 0

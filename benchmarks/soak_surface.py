@@ -28,9 +28,9 @@ from pathlib import Path
 
 from hexapod_ros.child_process import descendants, stop_process
 from hexapod_ros.deploy.host import HostProcesses, start_recorder
-from hexapod_ros.deploy.run import write_surface_yaml
-from hexapod_ros.sim.process import free_port_block
-from hexapod_ros.surface.deployment import SIM_TRANSPORTS, planned_bus_count, simulated
+from hexapod_ros.deploy.run import write_simulated, write_surface_yaml
+from hexapod_ros.memory import keep_large_blocks_mapped
+from hexapod_ros.surface.deployment import SIM_TRANSPORTS
 
 
 class MemoryMeter:
@@ -169,13 +169,8 @@ def main() -> int:
     model, cfg = build_model()
     work = tempfile.TemporaryDirectory(prefix="hexapod-soak-")
     workdir = Path(work.name)
-    port = 0
-    if args.transport == "tcp":
-        port = free_port_block(planned_bus_count(model.n_masters, args.control_rate))
-    deployment = simulated(model.n_masters, workdir / "links", args.control_rate, transport=args.transport,
-                           tcp_port=port)
-    deployment_file = workdir / "deployment.yaml"
-    deployment_file.write_text(deployment.to_yaml())
+    keep_large_blocks_mapped()  # this process is the manager's, as in `surface run`
+    deployment, deployment_file = write_simulated(workdir, model.n_masters, args.control_rate, args.transport)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     bag = workdir / "bag"
     meter = MemoryMeter()

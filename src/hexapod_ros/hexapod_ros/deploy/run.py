@@ -21,6 +21,7 @@ import yaml
 from hexapod_ros.child_process import stop_process
 from hexapod_ros.config_loading import default_config_path
 from hexapod_ros.deploy.host import HostProcesses, start_recorder
+from hexapod_ros.memory import keep_large_blocks_mapped
 from hexapod_ros.sim.process import free_port_block
 from hexapod_ros.surface.deployment import RECORDER, Deployment, planned_bus_count, simulated
 
@@ -100,6 +101,8 @@ def run_manager(deployment_file: str, elevations=None, settle_timeout: float = 1
     import json
     import time
 
+    keep_large_blocks_mapped()  # the manager's fits (hexapod_ros.memory)
+
     from rclpy.parameter import Parameter
 
     from hexapod_ros.config_loading import ConfigError
@@ -160,6 +163,8 @@ def run_manager(deployment_file: str, elevations=None, settle_timeout: float = 1
 def run_surface(o: RunOptions, stop_flag=None) -> dict:
     """Run the surface and the sweep (see the module text); a JSON-ready dict of the results."""
     import time
+
+    keep_large_blocks_mapped()  # the manager runs in this process (hexapod_ros.memory)
 
     from hexapod_ros.nodes.surface_manager_node import build_model
     from hexapod_ros.nodes.surface_sweep import RECORD_ALL, SweepSession

@@ -98,14 +98,19 @@ def make_backend(config: DriverConfig, hexapod: Hexapod, listener) -> DriverBack
     return StepperBackend(config, hexapod.steps, hexapod.strokes, listener)
 
 
-class DriverMetrics:
-    """Latencies the benchmark reads (seconds, most recent 100000)."""
+#: latencies a driver keeps by default: what benchmarks/bench_driver.py reads from a driver in its
+#: own process (a sector's drivers keep fewer: nodes/sector.py)
+LATENCIES_KEPT = 100_000
 
-    def __init__(self) -> None:
+
+class DriverMetrics:
+    """Latencies the benchmark reads (seconds, the most recent `kept` of each)."""
+
+    def __init__(self, kept: int = LATENCIES_KEPT) -> None:
         from collections import deque
 
-        self.command_latency = deque(maxlen=100_000)  # leg_cmd callback -> frames written
-        self.status_latency = deque(maxlen=100_000)  # last status frame read -> joint_states published
+        self.command_latency = deque(maxlen=kept)  # leg_cmd callback -> frames written
+        self.status_latency = deque(maxlen=kept)  # last status frame read -> joint_states published
 
 
 class _Hexapod:
@@ -127,7 +132,7 @@ class DriverNode(LifecycleNode):
 
     def __init__(self, namespace: str | None = DEFAULT_HEXAPOD_NAMESPACE, overrides: dict[str, Any] | None = None,
                  *, node_name: str = "driver", config_file: str | None = None, config: DriverConfig | None = None,
-                 **kwargs) -> None:
+                 latencies_kept: int = LATENCIES_KEPT, **kwargs) -> None:
         parameter_overrides = list(kwargs.pop("parameter_overrides", []) or [])
         values = dict(flatten(config)) if config is not None else {}
         values.update(overrides or {})
@@ -150,7 +155,7 @@ class DriverNode(LifecycleNode):
         for name, value in flatten(file_config).items():
             self.declare_parameter(name, value, self._descriptor(name, value))
             self._parameter_names.append(name)
-        self.metrics = DriverMetrics()
+        self.metrics = DriverMetrics(latencies_kept)
         self.config: DriverConfig | None = None
         self.backend: DriverBackend | None = None
         self.hexapods: list[_Hexapod] = []

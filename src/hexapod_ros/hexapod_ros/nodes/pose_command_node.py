@@ -26,6 +26,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+from collections import deque
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -62,6 +63,7 @@ from hexapod_ros.rotations import rpy_to_quaternion
 
 #: Driver states whose refusal is latched until ~/recover (the hexapod goes to FAULT).
 LATCHED_DRIVER_STATES = (DriverState.FAULT, DriverState.STOPPED)
+TICK_TIMES_KEPT = 10_000  # control steps' durations kept for the benchmarks (~17 min at 10 Hz)
 
 
 def _ro(text: str) -> ParameterDescriptor:
@@ -115,7 +117,8 @@ class PoseCommandNode(Node):
             self.hexapods.append(h)
         self._diag_pub = self.create_publisher(DiagnosticArray, Topics.DIAGNOSTICS, DIAGNOSTICS_QOS)
         self.create_timer(self.config.control_period, self._on_tick)
-        self.tick_times: list[float] = []  # [s] of each control step, for the benchmarks
+        # [s] of the last control steps, for the benchmarks (bounded: a sector runs for days)
+        self.tick_times: deque[float] = deque(maxlen=TICK_TIMES_KEPT)
         self.late_ticks = 0  # control steps that started more than one period late, or overran it
         self.ticks = 0
         self._next_tick = None
@@ -332,8 +335,6 @@ class PoseCommandNode(Node):
         self.late_ticks += late or dt > period
         self.tick_times.append(dt)
         self._window.append(dt)
-        if len(self.tick_times) > 100_000:
-            del self.tick_times[:50_000]
 
     def _publish_stats(self) -> None:
         """~/stats: JSON of the control steps since the last report and the totals."""

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections import deque
 from dataclasses import replace
 
 from rclpy.parameter import Parameter
@@ -76,13 +75,10 @@ def build_sector(deployment: Deployment, sector: str, context, hexapod_config: s
     pose = PoseCommandNode(namespace=f"{root}/{sector}", namespaces=namespaces, hexapod=hexapod, config=pose_config,
                            context=context, parameter_overrides=[Parameter("stats_period", value=float(stats_period))])
     drivers = [DriverNode(namespace=f"{root}/{bus.name}", config=deployment.bus_driver_config(bus, base),
-                          context=context, parameter_overrides=[
+                          context=context, latencies_kept=SECTOR_LATENCIES_KEPT, parameter_overrides=[
                               Parameter("planned_update_rate", value=float(deployment.control_rate)),
                               Parameter("hexapod_config", value=str(hexapod_config))])
                for bus in buses]
-    for driver in drivers:  # bounded to what a sector needs (SECTOR_LATENCIES_KEPT), not hours of samples
-        driver.metrics.command_latency = deque(maxlen=SECTOR_LATENCIES_KEPT)
-        driver.metrics.status_latency = deque(maxlen=SECTOR_LATENCIES_KEPT)
 
     def start() -> bool:
         return all(autostart(d) for d in drivers)
