@@ -119,8 +119,8 @@ def _bag_check(bag: Path, start: float, end: float) -> dict:
     for topic, times in published.items():  # publish times, in order: split files may interleave
         times.sort()
         if len(times) > 1:
-            worst[topic] = max(b - a for a, b in zip(times, times[1:]))
-    gaps = sorted(worst.values())
+            worst[topic] = max((b - a, a - start) for a, b in zip(times, times[1:]))  # (gap, when it began)
+    gaps = sorted(gap for gap, _ in worst.values())
     lags.sort()
     return {"readable": True, "files": len(files), "messages": sum(counts.values()), "topics": len(counts),
             "metadata_message_count": meta["message_count"],
@@ -132,8 +132,11 @@ def _bag_check(bag: Path, start: float, end: float) -> dict:
             "joint_states_topics_recorded": sum(1 for k in counts if k.endswith("/joint_states")),
             "joint_states_gap_max_s": gaps[-1] if gaps else None,
             "joint_states_gap_p99_s": gaps[int(0.99 * (len(gaps) - 1))] if gaps else None,
-            # which masters: a faulted one (the injected stalls) is told apart from a loss
-            "joint_states_gap_worst": sorted(((round(v, 2), k) for k, v in worst.items()), reverse=True)[:5],
+            # which masters, and when the gap began [s into the sweep]: beside the faults'
+            # `injected_at_s`, a stalled master (and what its stall did to its bus) is told apart
+            # from a loss
+            "joint_states_gap_worst": sorted(((round(v, 2), k, round(at, 1)) for k, (v, at) in worst.items()),
+                                             reverse=True)[:8],
             "recorder_lag_p50_s": lags[len(lags) // 2] if lags else None,
             "recorder_lag_p99_s": lags[int(0.99 * (len(lags) - 1))] if lags else None,
             "recorder_lag_max_s": lags[-1] if lags else None}
@@ -226,7 +229,8 @@ def main() -> int:
                     finally:
                         session.probe.destroy_client(client)
                     again = session.elevation(el, args.settle_timeout)
-                    result["faults"].append({"master": k, "faulted_after_s": round(time.monotonic() - injected, 2),
+                    result["faults"].append({"master": k, "injected_at_s": round(injected - t0, 1),
+                                             "faulted_after_s": round(time.monotonic() - injected, 2),
                                              "recovered": recovered,
                                              "reached_again": session.core.states(time.monotonic())[k] == REACHED,
                                              "all_reached_after": again["all_reached"]})
