@@ -96,12 +96,16 @@ def _bag_check(bag: Path, start: float, end: float) -> dict:
     rest, so a gap of several rounds is a message lost (or a driver that stalled), either way
     what the soak must show does not happen. By receive (log) time the recording has gaps of
     seconds where the recorder fell behind and then took the queued messages in a burst (its lag,
-    log minus publish time, reported apart): a late message, not a lost one."""
+    log minus publish time, reported apart): a late message, not a lost one. Which of the two a
+    gap is, the publication sequence numbers say (the recorder stores each message's as its
+    MCAP sequence; a joint_states topic has one publisher, its driver): numbers missing between
+    the first and the last recorded are messages published and never recorded (`lost`), a gap
+    whose numbers run on is a pause of the publisher."""
     import yaml
     from mcap.reader import make_reader
 
     counts: dict[str, int] = {}
-    published: dict[str, list[float]] = {}
+    published: dict[str, list[tuple[int, float]]] = {}  # (sequence, publish time) per joint_states topic
     lags: list[float] = []
     meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     files = [bag / name for name in meta["relative_file_paths"]]  # in recording order (split files)
@@ -111,16 +115,23 @@ def _bag_check(bag: Path, start: float, end: float) -> dict:
                 topic = channel.topic
                 counts[topic] = counts.get(topic, 0) + 1
                 t = message.publish_time / 1e9
-                if topic.endswith("/joint_states") and start <= t <= end:
-                    published.setdefault(topic, []).append(t)
-                    lags.append((message.log_time - message.publish_time) / 1e9)
+                if topic.endswith("/joint_states"):
+                    published.setdefault(topic, []).append((message.sequence, t))
+                    if start <= t <= end:
+                        lags.append((message.log_time - message.publish_time) / 1e9)
     listed = {e["topic_metadata"]["name"]: e["message_count"] for e in meta["topics_with_message_count"]}
-    worst = {}
-    for topic, times in published.items():  # publish times, in order: split files may interleave
-        times.sort()
-        if len(times) > 1:
-            worst[topic] = max((b - a, a - start) for a, b in zip(times, times[1:]))  # (gap, when it began)
-    gaps = sorted(gap for gap, _ in worst.values())
+    worst, lost, repeated = {}, {}, 0
+    for topic, rows in published.items():  # in publication order: split files may interleave
+        rows.sort()
+        sequences = [q for q, _ in rows]
+        repeated += len(sequences) - len(set(sequences))  # a publisher restarted (or a message twice)
+        missing = [(b - a - 1, ta - start) for (a, ta), (b, _) in zip(rows, rows[1:]) if b - a > 1]
+        if missing:
+            lost[topic] = (sum(n for n, _ in missing), missing[0][1])  # (messages, when the first gap began)
+        inside = [(q, t) for q, t in rows if start <= t <= end]
+        if len(inside) > 1:  # the longest gap by publish time: (gap, when it began, messages lost in it)
+            worst[topic] = max((tb - ta, ta - start, qb - qa - 1) for (qa, ta), (qb, tb) in zip(inside, inside[1:]))
+    gaps = sorted(gap for gap, *_ in worst.values())
     lags.sort()
     return {"readable": True, "files": len(files), "messages": sum(counts.values()), "topics": len(counts),
             "metadata_message_count": meta["message_count"],
@@ -135,8 +146,12 @@ def _bag_check(bag: Path, start: float, end: float) -> dict:
             # which masters, and when the gap began [s into the sweep]: beside the faults'
             # `injected_at_s`, a stalled master (and what its stall did to its bus) is told apart
             # from a loss
-            "joint_states_gap_worst": sorted(((round(v, 2), k, round(at, 1)) for k, (v, at) in worst.items()),
+            "joint_states_gap_worst": sorted(((round(v, 2), k, round(at, 1), n) for k, (v, at, n) in worst.items()),
                                              reverse=True)[:8],
+            # published, never recorded: missing publication sequence numbers, over the whole bag
+            "joint_states_lost": sum(n for n, _ in lost.values()),
+            "joint_states_lost_topics": sorted(((n, k, round(at, 1)) for k, (n, at) in lost.items()), reverse=True)[:8],
+            "joint_states_sequence_repeated": repeated,
             "recorder_lag_p50_s": lags[len(lags) // 2] if lags else None,
             "recorder_lag_p99_s": lags[int(0.99 * (len(lags) - 1))] if lags else None,
             "recorder_lag_max_s": lags[-1] if lags else None}

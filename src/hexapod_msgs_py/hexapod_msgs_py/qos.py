@@ -24,10 +24,15 @@ SURFACE_COMMAND_QOS = QoSProfile(
     lifespan=Duration(seconds=1.0),
 )
 
-#: Measured state (joint_states, pose, step_states): reliable, volatile, depth 10, like
-#: robot_state_publisher's joint_states.
+#: Measured state (joint_states, pose, step_states): reliable, volatile, like
+#: robot_state_publisher's joint_states, but depth 100, not 10. A reliable writer resends from its
+#: history what a reader missed; a driver publishes the statuses its bus brought while its
+#: executor was held up in one burst (a sector after a stall of a second or two: 20 per master
+#: at 10 Hz, 162 masters at once), more than a subscriber's socket takes at once, and with depth
+#: 10 the oldest were gone before the reader asked for them again: the soak's bag missed 87
+#: joint_states in a minute (`benchmarks/soak_surface.py`, missing publication sequence numbers).
 STATE_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=10,
+    history=HistoryPolicy.KEEP_LAST, depth=100,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
 )
 
