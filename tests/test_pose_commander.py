@@ -16,6 +16,7 @@ from hexapod_ros.motion.pose_commander import (
     target_from_message,
 )
 from hexapod_ros.motion.trajectory import MotionLimits, TrapezoidProfile, plan_straight_move
+from hexapod_ros.rotations import quaternion_to_matrix, quaternion_to_rpy, rpy_to_quaternion, unit_quaternion_to_rpy
 
 HX = Hexapod()
 HOME = HX.home_pose
@@ -43,6 +44,24 @@ def test_near_unit_quaternion_is_normalised_and_far_one_rejected():
         target_from_message(HX, [0, 0, 0.25], [0, 0, 0, 0.5], "hexapod_base", 0.01)
     with pytest.raises(CommandRejected, match="quaternion norm 0 "):
         target_from_message(HX, [0, 0, 0.25], [0, 0, 0, 0], "hexapod_base", 0.01)
+
+
+def test_one_quaternion_in_floats_gives_the_angles_of_the_array_form():
+    rng = np.random.default_rng(7)
+    q = rng.normal(size=(2000, 4))
+    q[:20] = [0.5, 0.5, 0.5, 0.5]  # pitch +-90 deg (gimbal lock), where the formulas are most fragile
+    q[20:40] = [-0.5, 0.5, -0.5, 0.5]
+    q[40:60, :2] = 0.0  # yaw only
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    expected = quaternion_to_rpy(q)
+    got = np.array([unit_quaternion_to_rpy(*row) for row in q.tolist()])
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12)
+    # and the message's target is those angles, however the quaternion's sign or scale
+    for row in q[::97]:
+        for variant in (row, -row, 1.004 * row):
+            target = target_from_message(HX, [0.0, 0.0, 0.25], variant, "hexapod_base", 0.01)
+            np.testing.assert_allclose(quaternion_to_matrix(rpy_to_quaternion(target[3:])), quaternion_to_matrix(row),
+                                       rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("position, quaternion, frame, needle", [

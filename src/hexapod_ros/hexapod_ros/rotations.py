@@ -2,6 +2,8 @@
 and unit quaternions (x, y, z, w, the ROS order). Angles in radians; arrays (..., 3) / (..., 4)."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -73,3 +75,13 @@ def quaternion_to_matrix(quaternion: np.ndarray) -> np.ndarray:
 def quaternion_to_rpy(quaternion: np.ndarray) -> np.ndarray:
     """(..., 4) quaternions (x, y, z, w) -> (..., 3) roll, pitch, yaw [rad]."""
     return matrix_to_rpy(quaternion_to_matrix(quaternion))
+
+
+def unit_quaternion_to_rpy(x: float, y: float, z: float, w: float) -> tuple[float, float, float]:
+    """One unit quaternion -> (roll, pitch, yaw) [rad], in Python floats: the matrix entries and
+    arctangents of `quaternion_to_rpy` (tested equal), without its ~25 array operations. It is on
+    the pose_cmd -> first step frame path, where an array call costs microseconds each, several
+    times more when the path runs cold a few times a second (`benchmarks/bench_pose_command.py`)."""
+    m21, m22 = 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)
+    return (math.atan2(m21, m22), math.atan2(-2 * (x * z - y * w), math.hypot(m21, m22)),
+            math.atan2(2 * (x * y + z * w), 1 - 2 * (y * y + z * z)))

@@ -32,7 +32,7 @@ from hexapod_ros.errors import HexapodError
 from hexapod_ros.kinematics import Hexapod
 from hexapod_ros.kinematics.limits import format_number
 from hexapod_ros.motion.trajectory import MotionLimits, StraightMove, plan_straight_move
-from hexapod_ros.rotations import quaternion_to_rpy
+from hexapod_ros.rotations import unit_quaternion_to_rpy
 
 #: control periods the stream may advance along a path in one control step (see _advance)
 MAX_PATH_ADVANCE = 2.0
@@ -91,25 +91,25 @@ def target_from_message(hexapod: Hexapod, position, quaternion, frame_id: str,
     are those of the base). A quaternion within `quaternion_tolerance` of unit norm is normalised.
     """
     frames = hexapod.config.frames
-    position = np.asarray(position, dtype=float)
-    quaternion = np.asarray(quaternion, dtype=float)
-    if not np.isfinite(position).all():
-        raise CommandRejected(f"non-finite position {position.tolist()}")
-    if not np.isfinite(quaternion).all():
-        raise CommandRejected(f"non-finite orientation quaternion {quaternion.tolist()}")
-    norm = float(np.linalg.norm(quaternion))
+    # Python floats, not arrays: this runs once per pose_cmd, on its way to the first step frame
+    px, py, pz = (float(v) for v in position)
+    qx, qy, qz, qw = (float(v) for v in quaternion)
+    if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(pz)):
+        raise CommandRejected(f"non-finite position {[px, py, pz]}")
+    if not (math.isfinite(qx) and math.isfinite(qy) and math.isfinite(qz) and math.isfinite(qw)):
+        raise CommandRejected(f"non-finite orientation quaternion {[qx, qy, qz, qw]}")
+    norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
     if abs(norm - 1.0) > quaternion_tolerance:
         raise CommandRejected(
             f"orientation quaternion norm {norm:.6g} is far from 1 (tolerance {quaternion_tolerance:g})")
     if frame_id == frames.base:
-        origin = np.zeros(3)
+        ox = oy = oz = 0.0
     elif frame_id == frames.home:
-        origin = hexapod.home_pose[:3]
+        ox, oy, oz = (float(v) for v in hexapod.home_pose[:3])
     else:
         raise CommandRejected(
             f"frame_id {frame_id!r} is neither the base frame {frames.base!r} nor the home frame {frames.home!r}")
-    rpy = quaternion_to_rpy(quaternion / norm)
-    return np.concatenate([origin + position, rpy])
+    return np.array([ox + px, oy + py, oz + pz, *unit_quaternion_to_rpy(qx / norm, qy / norm, qz / norm, qw / norm)])
 
 
 def describe_pose(pose) -> str:
