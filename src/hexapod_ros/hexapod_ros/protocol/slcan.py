@@ -14,8 +14,9 @@ buses carry thousands of frames per second per process. Batches of 1000 lines: 1
 lines/s parsed, 1.9 million formatted (benchmarks/bench_protocol.py, on a loaded 2-core machine):
 `parse_lines`/`format_frames` handle a whole read or write with numpy over the byte buffer
 (vectorised over the lines; only malformed and non-frame lines are looked at one by one).
-`format_frame`/`parse_frame` are the single-line forms for the simulated adapter's replies and
-for tests; they follow the same rules (tested line for line against the batch forms).
+`format_frame`/`parse_frame` are the single-line forms on python-can Messages, for the simulated
+adapter and for tests: one line through the line-by-line form, so there is one set of rules for
+a line and a batch.
 """
 from __future__ import annotations
 
@@ -44,7 +45,6 @@ for _i, _c in enumerate(b"0123456789ABCDEF"):
 for _i, _c in enumerate(b"abcdef"):
     _HEX_VALUE[_c] = 10 + _i
 _HEX_CHAR = np.frombuffer(b"0123456789ABCDEF", np.uint8)
-_HEX_SET = frozenset("0123456789ABCDEFabcdef")
 _FRAME_KINDS = b"tTrRdDbB"
 _IS_FRAME_KIND = np.zeros(256, bool)
 _IS_FRAME_KIND[np.frombuffer(_FRAME_KINDS, np.uint8)] = True
@@ -103,7 +103,8 @@ _ROW_FRAME_KINDS = frozenset(_FRAME_KINDS)
 
 def _parse_rows(buffer: bytes, stamp: float) -> SlcanRead:
     """parse_lines line by line (small reads; the rules of `_parse_arrays`, one line at a time)."""
-    ids, lengths, payloads, kinds, bad, other = [], [], [], [], [], []
+    ids, lengths, payloads, bad, other = [], [], [], [], []
+    fds, brss, extendeds, remotes = [], [], [], []
     end = 0
     for match in _TERMINATED_LINE.finditer(buffer):
         line = match.group()
@@ -134,17 +135,18 @@ def _parse_rows(buffer: bytes, stamp: float) -> SlcanRead:
         ids.append(ident)
         lengths.append(dlc if remote else nbytes)
         payloads.append(binascii.unhexlify(payload))
-        kinds.append(first)
+        fds.append(fd)
+        brss.append(first in _ROW_BRS)
+        extendeds.append(extended)
+        remotes.append(remote)
     rest = buffer[end:]
     n = len(ids)
     if not n:
         return SlcanRead(FrameArray.empty(stamp), bad, other, rest)
     width = max(CLASSIC_WIDTH, max(len(p) for p in payloads))
     data = np.frombuffer(bytearray(b"".join(p.ljust(width, b"\0") for p in payloads)), np.uint8).reshape(n, width)
-    frames = FrameArray(np.array(ids, np.int64), data, np.array(lengths, np.int64),
-                        np.array([k in _ROW_FD for k in kinds], bool), np.array([k in _ROW_BRS for k in kinds], bool),
-                        np.array([k in _ROW_EXTENDED for k in kinds], bool),
-                        np.array([k in _ROW_REMOTE for k in kinds], bool), stamp)
+    frames = FrameArray(np.array(ids, np.int64), data, np.array(lengths, np.int64), np.array(fds, bool),
+                        np.array(brss, bool), np.array(extendeds, bool), np.array(remotes, bool), stamp)
     return SlcanRead(frames, bad, other, rest)
 
 
@@ -315,59 +317,15 @@ def _format_arrays(frames: FrameArray) -> bytes:
 
 def format_frame(message: can.Message) -> bytes:
     """python-can Message -> one SLCAN line (CR included); ValueError if it has none."""
-    ident = message.arbitration_id
-    if not 0 <= ident <= (MAX_EXTENDED_ID if message.is_extended_id else MAX_STANDARD_ID):
-        raise ValueError(f"frame has no SLCAN line: identifier 0x{ident:X} out of range")
-    head = f"{ident:08X}" if message.is_extended_id else f"{ident:03X}"
-    data = bytes(message.data)
-    if message.is_remote_frame:
-        if message.is_fd or not 0 <= message.dlc <= 8:
-            raise ValueError(f"frame has no SLCAN line: remote frame of {message.dlc} bytes")
-        return f"{'R' if message.is_extended_id else 'r'}{head}{message.dlc:d}\r".encode()
-    if message.is_fd:
-        if len(data) not in FD_DLC_BYTES:
-            raise ValueError(f"frame has no SLCAN line: CAN FD frame of {len(data)} bytes")
-        kind = ("B" if message.bitrate_switch else "D") if message.is_extended_id else ("b" if message.bitrate_switch else "d")
-        return f"{kind}{head}{FD_DLC_BYTES.index(len(data)):X}{data.hex().upper()}\r".encode()
-    if len(data) > 8:
-        raise ValueError(f"frame has no SLCAN line: frame of {len(data)} bytes")
-    return f"{'T' if message.is_extended_id else 't'}{head}{len(data):d}{data.hex().upper()}\r".encode()
+    return _format_rows(FrameArray.from_messages([message], timestamp=0.0))
 
 
 def parse_frame(line: str) -> can.Message:
     """One SLCAN frame line without its CR -> Message; ValueError if it is not well formed."""
-    kind = line[:1]
-    if not kind or kind not in "tTrRdDbB":
-        raise ValueError(f"not a frame line: {line!r}")
-    id_len = 3 if kind in "trdb" else 8
-    if len(line) < 2 + id_len:
-        raise ValueError(f"frame line too short: {line!r}")
-    id_text, dlc_char, payload = line[1:1 + id_len], line[1 + id_len], line[2 + id_len:]
-    if not _HEX_SET.issuperset(id_text):
-        raise ValueError(f"identifier is not hexadecimal: {line!r}")
-    ident = int(id_text, 16)
-    if ident > (MAX_STANDARD_ID if id_len == 3 else MAX_EXTENDED_ID):
-        raise ValueError(f"identifier out of range: {line!r}")
-    extended = id_len == 8
-    if kind in "dDbB":
-        if dlc_char not in _HEX_SET:
-            raise ValueError(f"bad length code in {line!r}")
-        count = FD_DLC_BYTES[int(dlc_char, 16)]
-    elif dlc_char in "012345678":
-        count = int(dlc_char)
-    else:
-        raise ValueError(f"bad length in {line!r}")
-    if kind in "rR":
-        if payload:
-            raise ValueError(f"remote frame with data: {line!r}")
-        return can.Message(arbitration_id=ident, is_extended_id=extended, is_remote_frame=True, dlc=count)
-    if len(payload) != 2 * count or not _HEX_SET.issuperset(payload):
-        raise ValueError(f"{count} data bytes announced, {payload!r} given: {line!r}")
-    data = bytes.fromhex(payload)
-    if kind in "dDbB":
-        return can.Message(arbitration_id=ident, is_extended_id=extended, is_fd=True, bitrate_switch=kind in "bB",
-                           data=data)
-    return can.Message(arbitration_id=ident, is_extended_id=extended, data=data)
+    read = _parse_rows(line.encode("ascii", errors="replace") + b"\r", 0.0)
+    if len(read.frames) != 1 or read.bad_lines or read.other_lines or read.rest:
+        raise ValueError(f"not a well-formed SLCAN frame line: {line!r}")
+    return read.frames.to_messages()[0]
 
 
 __all__ = ["FD_DLC_BYTES", "MAX_LINE", "SlcanRead", "format_frame", "format_frames", "parse_frame", "parse_lines"]
