@@ -220,6 +220,25 @@ def test_lengths_arrive_as_step_counts_and_come_back_as_joint_states(rig):
     assert int(bus["frames_sent"]) >= 12 and int(bus["frames_received"]) > 0 and bus["commands_accepted"] == "1"
 
 
+def test_joint_states_are_stamped_when_the_bus_brought_them_even_when_published_late(rig):
+    """Measurements that waited for a held-up executor go out in a burst: each is stamped with the
+    time of its read (on the node's clock), not with the time of the burst."""
+    r = rig()
+    marked: list[JointState] = []
+    r.probe.create_subscription(JointState, "joint_states",
+                                lambda m: marked.append(m) if abs(m.position[0] - 0.2) < 0.01 else None, STATE_QOS)
+    assert wait_for(lambda: r.node.count_subscribers(f"{NS}/joint_states") >= 2, TIMEOUT)
+    read_at = time.time() - 0.8  # two rounds read 0.8 s and 0.5 s ago, handed over only now
+    r.node.on_measured(0, [0.2] * 3 + [0.1] * 3, [0] * 6, read_at)
+    r.node.on_measured(0, [0.201] * 3 + [0.1] * 3, [1] * 6, read_at + 0.3)
+    assert wait_for(lambda: len(marked) == 2, TIMEOUT)
+    first, second = (m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in marked)
+    assert abs(first - read_at) < 0.1 and abs(second - first - 0.3) < 0.1  # not both at the burst's time
+    with r.lock:  # and the live ones: stamped no later than they arrived, and recent
+        latest = r.joint_states[-1].header.stamp
+    assert 0.0 <= time.time() - (latest.sec + 1e-9 * latest.nanosec) < TIMEOUT
+
+
 def test_sign_and_zero_offset_per_axis(rig):
     signs = [-1, 1, 1, 1, 1, -1]
     offsets = [1e-4, 0, -2e-5, 0, 0, 3e-4]  # ints among the doubles are taken as doubles

@@ -24,15 +24,15 @@ SURFACE_COMMAND_QOS = QoSProfile(
     lifespan=Duration(seconds=1.0),
 )
 
-#: Measured state (joint_states, pose, step_states): reliable, volatile, like
-#: robot_state_publisher's joint_states, but depth 100, not 10. A reliable writer resends from its
-#: history what a reader missed; a driver publishes the statuses its bus brought while its
-#: executor was held up in one burst (a sector after a stall of a second or two: 20 per master
-#: at 10 Hz, 162 masters at once), more than a subscriber's socket takes at once, and with depth
-#: 10 the oldest were gone before the reader asked for them again: the soak's bag missed 87
-#: joint_states in a minute (`benchmarks/soak_surface.py`, missing publication sequence numbers).
+#: Measured state (joint_states, pose, step_states): reliable, volatile, depth 10, like
+#: robot_state_publisher's joint_states. A recorder short of CPU misses some (the writer resends
+#: from its history what a reader did not get, and depth 10 is a second at 10 Hz): 2,502 of the
+#: default surface's joint_states in a 12-minute soak. Depth 100 missed fewer (353 in 30 minutes)
+#: but the writers' repairs cost the loaded machine more than they saved: the recorder fell up to
+#: 61 s behind and the surface's elevation cycles took p99 11 s instead of 4.6 s, one not reached
+#: (benchmarks/soak_surface.py; docs/surface.md, "Left to do").
 STATE_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=100,
+    history=HistoryPolicy.KEEP_LAST, depth=10,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
 )
 

@@ -38,6 +38,7 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.duration import Duration
 from rclpy.lifecycle import Node as LifecycleNode
 from rclpy.lifecycle import State, TransitionCallbackReturn
 from rclpy.parameter import Parameter
@@ -67,6 +68,9 @@ from hexapod_ros.nodes.logs import EventLog
 STATUS_REFRESH = 2.0
 #: every how many /diagnostics reports the axes that are OK are included too
 AXIS_REPORT_EVERY = 5
+#: [s] a measurement older than this when published is stamped this old (a clock step between
+#: the read's time.time() and the node's clock must not stamp it hours off)
+MAX_MEASUREMENT_AGE = 10.0
 
 _DIGITS = re.compile(r"\d+")
 
@@ -395,7 +399,11 @@ class DriverNode(LifecycleNode):
 
     def _publish_measured(self, index: int, lengths, raw, stamp: float) -> None:
         h = self.hexapods[index]
-        msg_time = self.get_clock().now().to_msg()
+        # stamped when the bus brought it, on the node's clock: the read's age (`stamp` is its
+        # time.time()) taken off now. Measurements that waited for a held-up executor are published
+        # in a burst, each at its own time, not all at the burst's (robot_state_publisher, TF)
+        age = min(max(time.time() - stamp, 0.0), MAX_MEASUREMENT_AGE)
+        msg_time = (self.get_clock().now() - Duration(nanoseconds=int(age * 1e9))).to_msg()
         with self._publish_lock:
             if h.joint_pub is None:
                 return
