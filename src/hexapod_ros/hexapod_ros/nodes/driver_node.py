@@ -35,10 +35,10 @@ import threading
 import time
 from typing import Any
 
+from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.duration import Duration
 from rclpy.lifecycle import Node as LifecycleNode
 from rclpy.lifecycle import State, TransitionCallbackReturn
 from rclpy.parameter import Parameter
@@ -403,14 +403,14 @@ class DriverNode(LifecycleNode):
         # time.time()) taken off now. Measurements that waited for a held-up executor are published
         # in a burst, each at its own time, not all at the burst's (robot_state_publisher, TF)
         age = min(max(time.time() - stamp, 0.0), MAX_MEASUREMENT_AGE)
-        msg_time = (self.get_clock().now() - Duration(nanoseconds=int(age * 1e9))).to_msg()
+        sec, nanosec = divmod(max(0, self.get_clock().now().nanoseconds - int(age * 1e9)), 1_000_000_000)
         with self._publish_lock:
             if h.joint_pub is None:
                 return
             if h.joint_msg is None:
-                h.joint_msg = lengths_to_joint_state(lengths, msg_time)
+                h.joint_msg = lengths_to_joint_state(lengths, TimeMsg(sec=sec, nanosec=nanosec))
             else:  # the names stay: only the stamp and the positions change (message building is costly)
-                h.joint_msg.header.stamp = msg_time
+                h.joint_msg.header.stamp.sec, h.joint_msg.header.stamp.nanosec = sec, nanosec
                 h.joint_msg.position = [float(v) for v in lengths]
             consumer = local_link.consumer_of(local_link.JOINT_STATES, self.context, h.namespace)
         if consumer is not None:  # its pose-command node runs in this process (nodes/local_link.py)
