@@ -34,7 +34,7 @@ from hexapod_ros.protocol.slcan import format_frames
 PIECES = ("target_from_message", "plan_moves", "first_sample_and_joint_state", "command_lengths", "format_frames")
 
 
-class Path:
+class OneHexapodPath:
     """A commander and a driver core, both ready, at home."""
 
     def __init__(self) -> None:
@@ -91,7 +91,7 @@ class Path:
         return np.diff(t).tolist()
 
 
-def run(path: Path, moves: int, pause: float, start: float) -> dict:
+def run(path: OneHexapodPath, moves: int, pause: float, start: float) -> dict:
     rows = []
     for k in range(moves):
         rows.append(path.move(k, start + k))
@@ -112,7 +112,7 @@ def main() -> int:
     args = parser.parse_args()
     if args.moves < 10 or args.pause < 0:
         parser.error("--moves must be >= 10 and --pause >= 0")
-    path = Path()
+    path = OneHexapodPath()
     print(json.dumps({"unit": "us", "warm": run(path, args.moves, 0.0, 100.0),
                       "cold": run(path, max(10, args.moves // 3), args.pause, 10_000.0),
                       "pause_s": args.pause}, indent=1))

@@ -81,7 +81,7 @@ def unit_quaternion_to_rpy(x: float, y: float, z: float, w: float) -> tuple[floa
     """One unit quaternion -> (roll, pitch, yaw) [rad], in Python floats: the matrix entries and
     arctangents of `quaternion_to_rpy` (tested equal), without its ~25 array operations. It is on
     the pose_cmd -> first step frame path, where an array call costs microseconds each, several
-    times more when the path runs cold a few times a second (`benchmarks/bench_pose_command.py`)."""
+    times more when the path runs cold a few times a second (`benchmarks/bench_pose_path.py`)."""
     m21, m22 = 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)
     return (math.atan2(m21, m22), math.atan2(-2 * (x * z - y * w), math.hypot(m21, m22)),
             math.atan2(2 * (x * y + z * w), 1 - 2 * (y * y + z * z)))
