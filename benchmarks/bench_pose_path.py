@@ -23,7 +23,7 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped
 
-from hexapod_msgs_py.conversions import joint_state_to_lengths, lengths_to_joint_state, pose_msg_arrays
+from hexapod_msgs_py.conversions import joint_state_to_lengths, lengths_to_joint_state, pose_msg_values
 from hexapod_ros.driver.config import DriverConfig
 from hexapod_ros.driver.core import BusDriverCore
 from hexapod_ros.kinematics import Hexapod
@@ -69,7 +69,7 @@ class OneHexapodPath:
         c.measured(c.last_lengths, now - 0.005)  # a status round just before, as on the bus
         self.msg.pose.position.z = 0.0002 * ((k % 2) + 1)
         t = [time.perf_counter()]
-        position, quaternion = pose_msg_arrays(self.msg.pose)
+        position, quaternion = pose_msg_values(self.msg.pose)
         target = target_from_message(self.hexapod, position, quaternion, self.msg.header.frame_id,
                                      self.config.quaternion_norm_tolerance)
         c.admit()

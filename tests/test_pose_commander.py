@@ -16,7 +16,13 @@ from hexapod_ros.motion.pose_commander import (
     target_from_message,
 )
 from hexapod_ros.motion.trajectory import MotionLimits, TrapezoidProfile, plan_straight_move
-from hexapod_ros.rotations import quaternion_to_matrix, quaternion_to_rpy, rpy_to_quaternion, unit_quaternion_to_rpy
+from hexapod_ros.rotations import (
+    pose_from_quaternion,
+    quaternion_to_matrix,
+    quaternion_to_rpy,
+    rpy_to_quaternion,
+    unit_quaternion_to_rpy,
+)
 
 HX = Hexapod()
 HOME = HX.home_pose
@@ -62,6 +68,20 @@ def test_one_quaternion_in_floats_gives_the_angles_of_the_array_form():
             target = target_from_message(HX, [0.0, 0.0, 0.25], variant, "hexapod_base", 0.01)
             np.testing.assert_allclose(quaternion_to_matrix(rpy_to_quaternion(target[3:])), quaternion_to_matrix(row),
                                        rtol=0, atol=1e-12)
+
+
+def test_feedback_pose_is_read_at_any_quaternion_scale_and_refused_when_unusable():
+    # the surface manager's and the markers' one reading of a master's pose / target message
+    rng = np.random.default_rng(11)
+    for q in rng.normal(size=(50, 4)):
+        q /= np.linalg.norm(q)
+        for scale in (1.0, 0.6, 3.0):
+            pose = pose_from_quaternion([0.1, -0.2, 0.3], scale * q)
+            np.testing.assert_allclose(pose[:3], [0.1, -0.2, 0.3], rtol=0, atol=0)
+            np.testing.assert_allclose(pose[3:], quaternion_to_rpy(q), rtol=0, atol=1e-12)
+    assert pose_from_quaternion([0.0, 0.0, 0.25], [0.0, 0.0, 0.0, 0.4]) is None  # not a rotation
+    assert pose_from_quaternion([float("nan"), 0.0, 0.25], UNIT_Q) is None
+    assert pose_from_quaternion([0.0, 0.0, 0.25], [0.0, float("inf"), 0.0, 1.0]) is None
 
 
 @pytest.mark.parametrize("position, quaternion, frame, needle", [

@@ -51,10 +51,11 @@ def pose_to_stamped(position: Sequence[float], quaternion: Sequence[float], fram
     return msg
 
 
-def pose_msg_arrays(msg: Pose) -> tuple[np.ndarray, np.ndarray]:
-    """geometry_msgs/Pose -> position (3,) [m] and quaternion (4,) (x, y, z, w), unchecked."""
+def pose_msg_values(msg: Pose) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
+    """geometry_msgs/Pose -> position (x, y, z) [m] and quaternion (x, y, z, w), unchecked, as
+    Python floats: the one-pose readers (a pose command, a master's feedback) compute in floats."""
     p, o = msg.position, msg.orientation
-    return np.array([p.x, p.y, p.z]), np.array([o.x, o.y, o.z, o.w])
+    return (p.x, p.y, p.z), (o.x, o.y, o.z, o.w)
 
 
 def lengths_to_joint_state(lengths: Sequence[float], stamp: Time, frame_id: str = "",
@@ -102,5 +103,5 @@ def pose_array_msg_arrays(msg) -> tuple[np.ndarray, np.ndarray]:
     n = len(msg.poses)
     positions, quaternions = np.zeros((n, 3)), np.zeros((n, 4))
     for i, pose in enumerate(msg.poses):
-        positions[i], quaternions[i] = pose_msg_arrays(pose)
+        positions[i], quaternions[i] = pose_msg_values(pose)
     return positions, quaternions

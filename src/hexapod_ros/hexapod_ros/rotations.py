@@ -85,3 +85,19 @@ def unit_quaternion_to_rpy(x: float, y: float, z: float, w: float) -> tuple[floa
     m21, m22 = 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)
     return (math.atan2(m21, m22), math.atan2(-2 * (x * z - y * w), math.hypot(m21, m22)),
             math.atan2(2 * (x * y + z * w), 1 - 2 * (y * y + z * z)))
+
+
+def pose_from_quaternion(position, quaternion) -> np.ndarray | None:
+    """position (3,) [m] and a quaternion (x, y, z, w) of any norm -> (6,) pose [m, rad] (roll,
+    pitch, yaw after normalising), or None when a value is not finite or the norm is under 0.5
+    (not a rotation). Feedback readers use it (a master's pose and target in the surface manager,
+    162 of each at the status rate, and the markers), so it runs in Python floats as
+    `unit_quaternion_to_rpy` does; a command is checked more strictly by the pose commander."""
+    px, py, pz = (float(v) for v in position)
+    qx, qy, qz, qw = (float(v) for v in quaternion)
+    if not all(map(math.isfinite, (px, py, pz, qx, qy, qz, qw))):
+        return None
+    norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+    if norm < 0.5:
+        return None
+    return np.array([px, py, pz, *unit_quaternion_to_rpy(qx / norm, qy / norm, qz / norm, qw / norm)])

@@ -23,27 +23,19 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
-from hexapod_msgs_py.conversions import MessageError, joint_state_to_lengths, pose_msg_arrays
+from hexapod_msgs_py.conversions import MessageError, joint_state_to_lengths, pose_msg_values
 from hexapod_msgs_py.names import DEFAULT_HEXAPOD_NAMESPACE, Topics
 from hexapod_msgs_py.qos import MARKERS_QOS, STATE_QOS, STATUS_QOS
 from hexapod_ros.kinematics import Hexapod
 from hexapod_ros.motion.pose_commander import CommandRejected, target_from_message
 from hexapod_ros.nodes.surface_markers_node import add_matched_keyframes, marker_array, prune_cache
-from hexapod_ros.rotations import quaternion_to_rpy
+from hexapod_ros.rotations import pose_from_quaternion
 from hexapod_ros.visual.hexapod_view import HexapodMarkerBuilder
 from hexapod_ros.visual.markers import MarkerStream
 
 
 def _ro(text: str) -> ParameterDescriptor:
     return ParameterDescriptor(description=text, read_only=True)
-
-
-def _pose_array(msg: PoseStamped) -> np.ndarray | None:
-    """PoseStamped -> (6,) pose [m, rad], or None when not finite / not a rotation."""
-    position, quaternion = pose_msg_arrays(msg.pose)
-    if not (np.isfinite(position).all() and np.isfinite(quaternion).all()) or np.linalg.norm(quaternion) < 0.5:
-        return None
-    return np.concatenate([position, quaternion_to_rpy(quaternion / np.linalg.norm(quaternion))])
 
 
 class HexapodMarkersNode(Node):
@@ -84,10 +76,10 @@ class HexapodMarkersNode(Node):
             self.lengths = q
 
     def _on_pose(self, msg: PoseStamped) -> None:
-        self.pose = _pose_array(msg)
+        self.pose = pose_from_quaternion(*pose_msg_values(msg.pose))
 
     def _on_target(self, msg: PoseStamped) -> None:
-        position, quaternion = pose_msg_arrays(msg.pose)
+        position, quaternion = pose_msg_values(msg.pose)
         try:  # base or home frame, as a pose command: the pose-command core's own reading
             self.target = target_from_message(self.hexapod, position, quaternion, msg.header.frame_id, 0.01)
         except CommandRejected as exc:

@@ -41,7 +41,7 @@ from hexapod_msgs_py.conversions import (
     MessageError,
     joint_state_to_lengths,
     lengths_to_joint_state,
-    pose_msg_arrays,
+    pose_msg_values,
     pose_to_stamped,
 )
 from hexapod_msgs_py.names import DEFAULT_HEXAPOD_NAMESPACE, DriverState, PoseStatus, Topics, join_topic
@@ -180,7 +180,7 @@ class PoseCommandNode(Node):
     # ------------------------------------------------------------------ inputs
     def _on_pose_cmd(self, h: _Hexapod, msg: PoseStamped) -> None:
         now = time.monotonic()
-        position, quaternion = pose_msg_arrays(msg.pose)
+        position, quaternion = pose_msg_values(msg.pose)
         try:
             target = target_from_message(self.hexapod, position, quaternion, msg.header.frame_id,
                                          self.config.quaternion_norm_tolerance)

@@ -34,13 +34,13 @@ from rclpy.node import Node
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension, String
 from std_srvs.srv import Trigger
 
-from hexapod_msgs_py.conversions import pose_array_msg_arrays, pose_msg_arrays, pose_to_stamped
+from hexapod_msgs_py.conversions import pose_array_msg_arrays, pose_msg_values, pose_to_stamped
 from hexapod_msgs_py.names import SURFACE_NAMESPACE, Topics, join_topic, master_namespace
 from hexapod_msgs_py.qos import COMMAND_QOS, DIAGNOSTICS_QOS, STATE_QOS, STATUS_QOS, SURFACE_COMMAND_QOS
 from hexapod_msgs_py.status import PoseCommandStatus
 from hexapod_ros.config_loading import ConfigError
 from hexapod_ros.kinematics import Hexapod
-from hexapod_ros.rotations import quaternion_to_rpy, rpy_to_quaternion
+from hexapod_ros.rotations import pose_from_quaternion, quaternion_to_rpy, rpy_to_quaternion
 from hexapod_ros.surface.config import SurfaceConfig
 from hexapod_ros.surface.layout import generate_layout, load_layout
 from hexapod_ros.surface.manager import FAULTED, LOST, MOVING, REACHED, REJECTED, SurfaceManager
@@ -159,21 +159,13 @@ class SurfaceManagerNode(Node):
         self._apply("panel_errors", lambda: self.core.set_measured_errors(self._pose_array(msg)))
 
     # ------------------------------------------------------------------ feedback
-    @staticmethod
-    def _pose_of(msg: PoseStamped) -> np.ndarray | None:
-        """A PoseStamped -> (6,) pose [m, rad] (the one quaternion conversion), None if unusable."""
-        position, quaternion = pose_msg_arrays(msg.pose)
-        if not (np.isfinite(position).all() and np.isfinite(quaternion).all()) or np.linalg.norm(quaternion) < 0.5:
-            return None
-        return np.concatenate([position, quaternion_to_rpy(quaternion)])
-
     def _on_pose(self, k: int, msg: PoseStamped) -> None:
-        pose = self._pose_of(msg)
+        pose = pose_from_quaternion(*pose_msg_values(msg.pose))
         if pose is not None:
             self.core.on_pose(k, pose, time.monotonic())
 
     def _on_target(self, k: int, msg: PoseStamped) -> None:
-        pose = self._pose_of(msg)
+        pose = pose_from_quaternion(*pose_msg_values(msg.pose))
         if pose is not None:
             self.core.on_target(k, pose, time.monotonic())
 
