@@ -8,6 +8,7 @@ compared after decoding, never bytes against bytes of another serializer.
 """
 from __future__ import annotations
 
+import dataclasses
 import io
 import random
 import subprocess
@@ -29,7 +30,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from hexapod_msgs_py.names import ACTUATOR_NAMES  # noqa: E402
 from hexapod_ros.bag import msg_definitions
 from hexapod_ros.bag.recovery import recover_bag
-from hexapod_ros.bag.rosbag2_bag import Bag, BagWriter
+from hexapod_ros.bag.rosbag2_bag import Bag, BagWriter, PackedOffsets, _chunk_indexes
 from hexapod_ros.bag.rosbag2_metadata import (
     METADATA_FILENAME,
     MetadataError,
@@ -72,8 +73,11 @@ def pose_values(m) -> tuple:
     return (m.header.frame_id, m.header.stamp.sec, m.header.stamp.nanosec, p.x, p.y, p.z, m.pose.orientation.w)
 
 
-def write_suite_bag(bag_dir: Path, count: int = 300, **kwargs) -> dict[str, list]:
-    """A bag with the suite's message types; returns what was written per topic, in order."""
+def write_suite_bag(bag_dir: Path, count: int = 300, flush_every: int = 0, before_close=None,
+                    **kwargs) -> dict[str, list]:
+    """A bag with the suite's message types; returns what was written per topic, in order.
+    `flush_every` > 0 flushes (ends the chunk) after that many steps, as a recorder does on a
+    timer; `before_close(writer)` looks at the writer before it closes."""
     writer = BagWriter(bag_dir, **kwargs)
     writer.add_topic("/hexapod/pose_cmd", POSE, [QosProfile(history="keep_last", depth=10)])
     writer.add_topic("/hexapod/leg_cmd", JOINTS, [QosProfile()])
@@ -88,6 +92,10 @@ def write_suite_bag(bag_dir: Path, count: int = 300, **kwargs) -> dict[str, list
             msg = status_msg(i)
             writer.write("/hexapod/status", t + 1, rclpy_serialization.serialize_message(msg), t, i)
             written["/hexapod/status"].append((t + 1, msg))
+        if flush_every and i % flush_every == flush_every - 1:
+            writer.flush()
+    if before_close is not None:
+        before_close(writer)
     writer.close()
     return written
 
@@ -493,7 +501,8 @@ def test_chunk_and_message_indexes_point_at_what_they_name(tmp_path):
     from mcap.records import Chunk, MessageIndex
     from mcap.stream_reader import StreamReader
 
-    write_suite_bag(tmp_path / "bag", count=150, chunk_size=3000)
+    # flushed every 11 steps too, as a recorder does: those chunk indexes are packed (PackedOffsets)
+    write_suite_bag(tmp_path / "bag", count=150, chunk_size=3000, flush_every=11)
     path = tmp_path / "bag" / "bag_0.mcap"
     data = path.read_bytes()
     with open(path, "rb") as f:
@@ -520,6 +529,35 @@ def test_chunk_and_message_indexes_point_at_what_they_name(tmp_path):
                 checked += 1
         assert index_bytes == ci.message_index_length
     assert checked == summary.statistics.message_count
+
+
+def test_packed_chunk_indexes_are_written_as_the_library_had_them(tmp_path):
+    """A recorder's flushes make a chunk every 0.5 s, and the library keeps every chunk's index
+    of the open file in memory; BagWriter packs them (PackedOffsets). The summary must hold, in
+    order, the pairs the library made, and each record the bytes the dict gives."""
+    from mcap.data_stream import RecordBuilder
+
+    held = []
+
+    def look(writer):
+        indexes = _chunk_indexes(writer._file.writer)
+        assert indexes is not None, "the mcap library keeps its chunk indexes elsewhere now: nothing is packed"
+        for index in indexes:
+            assert isinstance(index.message_index_offsets, PackedOffsets)
+            pairs = list(index.message_index_offsets.items())
+            as_packed, as_dict = RecordBuilder(), RecordBuilder()
+            index.write(as_packed)
+            dataclasses.replace(index, message_index_offsets=dict(pairs)).write(as_dict)
+            assert as_packed.end() == as_dict.end()
+            held.append(pairs)
+
+    # chunks ended by flushes and by the size limit, with three channels or fewer
+    write_suite_bag(tmp_path / "bag", count=400, flush_every=7, chunk_size=2000, before_close=look)
+    with open(tmp_path / "bag" / "bag_0.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert len(held) > 60 and {len(p) for p in held} >= {2, 3}
+    in_file = [list(ci.message_index_offsets.items()) for ci in summary.chunk_indexes]
+    assert in_file[:len(held)] == held and len(in_file) <= len(held) + 1  # + the chunk close() ends
 
 
 def test_recovering_twice_keeps_both_damaged_originals(tmp_path):

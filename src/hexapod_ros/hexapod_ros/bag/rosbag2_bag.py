@@ -18,6 +18,7 @@ import heapq
 import os
 import re
 import stat
+import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -77,6 +78,38 @@ class _TopicState:
     schema_encoding: str
 
 
+class PackedOffsets:
+    """One chunk's message index offsets {channel id: offset}, packed as the Chunk Index record
+    lays them out (uint16 id, uint64 offset, little-endian): 10 bytes a channel, not a dict's ~90.
+
+    The mcap library keeps every chunk's index in memory until its file closes (the summary is
+    written from them), each with a dict of the chunk's channels. A recorder flushing every 0.5 s
+    on ~1,300 topics holds ~600 per 5-minute file, ~65 MB of dicts, and that was the recorder's
+    memory growth in the surface soak (`benchmarks/bench_bag_index_memory.py` measures both).
+    The library's `ChunkIndex.write` reads only `len()` and `items()`, so the file is the same
+    byte for byte (`tests/test_bag_format.py`)."""
+
+    __slots__ = ("_packed",)
+    _PAIR = struct.Struct("<HQ")
+
+    def __init__(self, offsets: dict[int, int]) -> None:
+        pair = self._PAIR.pack
+        self._packed = b"".join(pair(channel, offset) for channel, offset in offsets.items())
+
+    def __len__(self) -> int:
+        return len(self._packed) // self._PAIR.size
+
+    def items(self) -> Iterator[tuple[int, int]]:
+        return self._PAIR.iter_unpack(self._packed)
+
+
+def _chunk_indexes(writer: Writer) -> list | None:
+    """The library writer's list of chunk indexes, or None where a version keeps them elsewhere
+    (then nothing is packed: the file is the same, the memory larger; a test notices)."""
+    indexes = getattr(writer, "_Writer__chunk_indices", None)
+    return indexes if isinstance(indexes, list) else None
+
+
 @dataclass
 class _FileState:
     path: str
@@ -89,6 +122,7 @@ class _FileState:
     count: int = 0
     written: int = 0  # file size at the last check [bytes]
     pending: int = 0  # bytes of messages added since (not yet in a written chunk)
+    packed: int = 0  # chunk indexes packed so far (PackedOffsets)
 
 
 class BagWriter:
@@ -96,9 +130,10 @@ class BagWriter:
 
     def __init__(self, bag_dir: str | Path, *, max_file_size: int = 0, max_file_duration: int = 0,
                  compression: str = "zstd", chunk_size: int = 1024 * 1024, custom_data: dict[str, str] | None = None,
-                 ros_distro: str = "jazzy") -> None:
+                 ros_distro: str = "jazzy", pack_chunk_indexes: bool = True) -> None:
         """`max_file_size` [bytes] and `max_file_duration` [ns] split to a new file (0: never);
-        `compression` zstd, lz4 or '' (none); `chunk_size` [bytes] of records per chunk."""
+        `compression` zstd, lz4 or '' (none); `chunk_size` [bytes] of records per chunk;
+        `pack_chunk_indexes` keeps the open file's chunk indexes packed (`PackedOffsets`)."""
         self.bag_dir = Path(bag_dir)
         if compression not in _COMPRESSION:
             raise BagError(f"unknown chunk compression {compression!r} (known: zstd, lz4, none)")
@@ -117,6 +152,7 @@ class BagWriter:
         self.chunk_size = int(chunk_size)
         self.custom_data = dict(custom_data or {})
         self.ros_distro = ros_distro
+        self.pack_chunk_indexes = pack_chunk_indexes
         self._topics: dict[str, _TopicState] = {}
         self._closed_files: list[FileInfo] = []
         self._file: _FileState | None = None
@@ -245,8 +281,22 @@ class BagWriter:
 
     def flush(self) -> None:
         """Write the open chunk to disk (so a kill loses nothing written so far)."""
-        if self._file is not None:
-            self._file.writer.flush()
+        f = self._file
+        if f is not None:
+            f.writer.flush()
+            if self.pack_chunk_indexes:
+                self._pack(f)
+
+    @staticmethod
+    def _pack(f: _FileState) -> None:
+        """Pack the chunk indexes written since the last call (see PackedOffsets)."""
+        indexes = _chunk_indexes(f.writer)
+        if indexes is None:
+            return
+        for index in indexes[f.packed:]:
+            if isinstance(index.message_index_offsets, dict):
+                index.message_index_offsets = PackedOffsets(index.message_index_offsets)
+        f.packed = len(indexes)
 
     def metadata(self, include_open: bool = True) -> BagMetadata:
         """The bag's metadata now (a copy: it may be serialized while writing goes on)."""
