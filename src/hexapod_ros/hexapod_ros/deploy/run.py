@@ -89,7 +89,7 @@ def sweep(session, elevations, settle_timeout: float, result: dict, log=print) -
     session.spin_until(lambda: all(session.m.stats_last.get(s, {}).get("steps_total", -1) > n
                                    for s, n in n_reports.items()), 5.0)
     result.update(session.totals())
-    result["manager_update_s"] = session.manager.update_times
+    result["manager_update_s"] = list(session.manager.update_times)
 
 
 def run_manager(deployment_file: str, elevations=None, settle_timeout: float = 120.0,

@@ -25,6 +25,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+from collections import deque
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -48,6 +49,9 @@ from hexapod_ros.surface.model import SurfaceModel
 
 STATE_COLUMNS = "piston,tip,tilt,radial,azimuth,twist,panel_rms,flagged"
 WATCH_PERIOD = 0.1  # [s] how often the lost / back masters are looked for
+#: Update times kept for the benchmarks (the newest; ~17 minutes at 10 Hz): the manager runs for
+#: days, and a list of every update's time grew by ~1 MB an hour at 10 Hz without bound.
+UPDATE_TIMES_KEPT = 10_000
 _LEVELS = {REACHED: DiagnosticStatus.OK, MOVING: DiagnosticStatus.OK, REJECTED: DiagnosticStatus.WARN,
            FAULTED: DiagnosticStatus.ERROR, LOST: DiagnosticStatus.STALE}
 
@@ -121,7 +125,7 @@ class SurfaceManagerNode(Node):
         self.create_timer(min(cfg.manager.publish_period, WATCH_PERIOD), self._on_watch)
         self.last_state = None
         self._published_unavailable: frozenset[int] = frozenset()
-        self.update_times: list[float] = []
+        self.update_times: deque[float] = deque(maxlen=UPDATE_TIMES_KEPT)
         self.get_logger().info(
             f"ready: {model.n_masters} masters, {model.n_slaves} slaves, {model.n_panels} panels under {ns}")
 
