@@ -199,7 +199,8 @@ def _a_dead_simulator_faults_its_buses_only_and_they_rejoin(s: Surface, exclude:
     assert s.until(lambda: all(s.driver.get(k, {}).get("link_up") == "true" for k in on_victim), 60)
     for k in sorted(on_victim):
         assert s.until(lambda k=k: s.recover(k).success and s.state(k) == "idle", 60), (k, s.status.get(k))
-    assert all(s.steps(k) == [0] * 6 for k in on_victim)  # nothing moved on recovery
+    moved = {k: steps for k in sorted(on_victim) if (steps := s.steps(k)) != [0] * 6}
+    assert not moved, f"moved on recovery (steps per hexapod): {moved}; states {s.status}"
     k = min(on_victim)
     s.command(k, [0.001, 0, 0])
     assert s.until(lambda: s.steps(k) == expected_steps(HOME + np.r_[0.001, 0, 0, 0, 0, 0]), 60)
