@@ -84,9 +84,9 @@ class PackedOffsets:
 
     The mcap library keeps every chunk's index in memory until its file closes (the summary is
     written from them), each with a dict of the chunk's channels. A recorder flushing every 0.5 s
-    on ~1,300 topics holds ~600 per 5-minute file, ~65 MB of dicts, and that was the recorder's
+    on ~1,300 topics holds ~600 per 5-minute file, ~42 MB of dicts, and that was the recorder's
     memory growth in the surface soak (`benchmarks/bench_bag_index_memory.py` measures both).
-    The library's `ChunkIndex.write` reads only `len()` and `items()`, so the file is the same
+    The library's `ChunkIndex.write` reads only `len()` and `items()`, so each record is the same
     byte for byte (`tests/test_bag_format.py`)."""
 
     __slots__ = ("_packed",)
