@@ -105,12 +105,13 @@ class Rig:
     def channel(self) -> str:
         return f"socket://127.0.0.1:{self.port}"
 
-    def backend(self, mode="csp", ids=None, open_timeout=10.0, **cia402) -> tuple[Cia402Backend, Recorder]:
+    def backend(self, mode="csp", ids=None, open_timeout=10.0, driver: dict | None = None,
+                **cia402) -> tuple[Cia402Backend, Recorder]:
         ids = ids or self.ids
         config = DriverConfig(transport=TransportConfig(interface="slcan", channel=self.channel),
                               accept_unstamped=True, reconnect_period=0.2,
                               hexapods=tuple(HexapodEntry(i, f"/h{i}") for i in ids) if len(ids) > 1 else (),
-                              hexapod_id=ids[0])
+                              hexapod_id=ids[0], **(driver or {}))
         listener = Recorder()
         backend = Cia402Backend(config, CONVERTER, STROKES, listener, cia402=Cia402Config(mode=mode, **cia402))
         self.backends.append(backend)
@@ -423,6 +424,33 @@ def test_lost_bus_faults_every_hexapod_and_each_recovers_alone(rig):
     assert backend.state(1).state == DriverState.FAULT  # the other hexapod waits for its own recover
     assert wait_for(lambda: backend.recover(1, time.monotonic()).ok, 15)
     ready(backend, 1)
+
+
+def test_after_the_link_returns_a_recovery_holds_the_new_drives_where_they_stand(rig):
+    """The bus comes back to other drives (restarted: at their zero): what the old ones reported
+    no longer counts. The watchdog is long enough that the old drives' last TPDO would still look
+    current; the backend forgets it at the loss, so a recovery waits for the new drives' own
+    position. (The stepper driver held at the old positions in this case, and its drives moved
+    there; here the configuration after the return usually outlasts the first TPDO, so this test
+    guards the rule rather than reproducing a failure.)"""
+    r = rig()
+    backend, _ = r.backend(driver={"watchdog_timeout": 30.0, "heartbeat_timeout": 30.0})
+    backend.activate(time.monotonic())
+    ready(backend)
+    expected = move(backend, 0, [0.0004, 0.0, 0.0, 0.0, 0.0002, 0.0])
+    settled(backend, 0, expected)
+    r.sniffer.close()
+    r.sim.stop()
+    assert wait_for(lambda: backend.state(0).state == DriverState.FAULT, 10)
+    r.sim = r._start_sim()
+    r.sniffer = Sniffer(r.channel)
+    assert wait_for(lambda: backend.state(0).link_up, 10)
+    assert wait_for(lambda: backend.recover(0, time.monotonic()).ok, 15)
+    ready(backend)
+    held = time.monotonic()  # three more position reports of every drive after the recovery
+    assert wait_for(lambda: all(len(r.sniffer.data(0x180 + node, held)) >= 3 for node in range(1, 7)), 10)
+    assert backend.measured(0)[1] == [0] * 6
+    assert [r.node(node)["actual"] for node in range(1, 7)] == [0] * 6  # nothing moved on recovery
 
 
 def test_requests_return_outcomes_and_never_raise(rig):

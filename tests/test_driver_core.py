@@ -417,6 +417,35 @@ def test_a_lost_bus_faults_every_hexapod_and_each_recovers_alone():
     assert [core.mode[i] for i in range(3)] == [DriverState.FAULT, DriverState.FAULT, DriverState.READY]
 
 
+def test_after_the_link_returns_only_the_controllers_own_reports_count():
+    """The link may come back to other controllers (a simulator or a controller restarted within
+    the watchdog, whose axes stand at home): what was reported before the loss no longer says
+    where the axes are. A recovery waits for their own statuses and holds them where they report;
+    before, it held them at the old positions, so they moved there (a flaky end-to-end run)."""
+    core = ready_core(watchdog_timeout=0.5, heartbeat_timeout=1.0)
+    there = [600, 600, 600, -500, 251, 251]
+    assert core.command_lengths(0, core.mapping.lengths_of(0, there), 0.0, 0.02).ok
+    feed_status(core, 0.05, steps=there)
+    feed_heartbeat(core, 0.05)
+    assert core.mode[0] == DriverState.READY and core.actual[0].tolist() == there
+    core.link_lost("receive failed", 0.1)
+    core.link_restored(0.2)  # 0.15 s after the last status: well within the watchdog
+    refused = core.recover(0, 0.25)
+    assert not refused.ok and "no current status" in refused.message and len(refused.frames) == 0
+    assert not core.command_lengths(0, HOME, None, 0.25).ok
+    # the new controllers get the heartbeat timeout from the link's return to be heard (no
+    # "heartbeat lost" at the first look), then the watchdog judges them as after an activation
+    assert len(core.tick(0.3)) == 0 and not [r for r in core.fault_reasons[0] if "heartbeat" in r]
+    feed_status(core, 0.35, seq=0)
+    refused = core.recover(0, 0.36)
+    assert not refused.ok and "no heartbeat" in refused.message
+    feed_heartbeat(core, 0.37, boot=0)
+    recovered = core.recover(0, 0.38)
+    assert recovered.ok, recovered.message
+    assert targets(recovered.frames) == [0] * 6  # held where they stand now, not at 600, ..., 251
+    assert core.mode[0] == DriverState.READY
+
+
 def test_silence_is_judged_up_to_when_the_bus_was_really_read():
     """A reader thread starved of the CPU reads late; that is not silent controllers. Silence is
     judged up to the moment the bus was read, and a reader stalled far beyond the watchdog is a

@@ -295,6 +295,36 @@ def test_no_command_before_the_first_measurement_and_the_state_says_so_beforehan
     c.command(HOME, 0.2)
 
 
+def test_after_a_lost_bus_the_next_move_starts_from_a_pose_measured_after_its_return():
+    """The bus came back to other controllers (restarted, at home): the pose measured before the
+    loss (+1 mm) is forgotten, so a recovery leaves the hexapod unavailable until a new pose is
+    measured, and the next move is planned from there, not from +1 mm."""
+    c = ready(at=HOME + [0.001, 0, 0, 0, 0, 0])
+    c.driver_changed("fault", False, "bus link down", True, link_up=False)
+    assert c.state == PoseStatus.FAULT and c.estimate is None and c.last_lengths is None
+    c.driver_changed("ready", True, "", False)  # the link is back and the driver recovered
+    c.recover()
+    assert c.state == PoseStatus.UNAVAILABLE and "no measured pose yet" in c.reason
+    with pytest.raises(CommandRejected, match="no measured pose yet"):
+        c.command(HOME + [0.001, 0, 0, 0, 0, 0], 0.0)
+    c.measured(HX.inverse(HOME), 0.1)
+    c.accept_estimate(HOME)
+    assert c.state == PoseStatus.IDLE
+    move = c.command(HOME + [0.001, 0, 0, 0, 0, 0], 0.2)
+    np.testing.assert_allclose(move.start, HOME, atol=1e-12)
+
+
+def test_a_fault_with_the_bus_up_keeps_the_measured_pose():
+    """A stall or a stop says nothing against where the axes were measured: after the recovery
+    the hexapod is idle at once, and a move starts from that pose."""
+    c = ready(at=HOME + [0.001, 0, 0, 0, 0, 0])
+    c.driver_changed("fault", False, "fault latched (v1: stall): call ~/recover", True)
+    c.driver_changed("ready", True, "", False)
+    c.recover()
+    assert c.state == PoseStatus.IDLE
+    np.testing.assert_allclose(c.command(HOME, 0.0).start, HOME + [0.001, 0, 0, 0, 0, 0], atol=1e-12)
+
+
 def test_stop_halts_the_stream_at_once():
     c = ready()
     c.command(HOME + [0.01, 0, 0, 0, 0, 0], 0.0)

@@ -37,7 +37,9 @@ class Surface:
         self.deployment = simulated(N_MASTERS, tmp_path / "links", control_rate=10.0, sectors=2, simulators=2,
                                     buses=2, transport=transport, tcp_port=port)
         assert [len(b.masters) for b in self.deployment.buses] == [6, 6]
-        self.host = HostProcesses(self.deployment, env=ros_env(), tcp=True).start()
+        self.host = HostProcesses(self.deployment, env=ros_env(), tcp=True)
+        self.host.log_dir = tmp_path / "logs"  # each sector's log, kept with the test's tmp_path
+        self.host.start()
         self.node = rclpy.create_node("surface_probe", context=context)
         self.executor = rclpy.executors.SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)

@@ -1135,6 +1135,10 @@ class Cia402Backend(DriverBackend):
             for a in self.axes:
                 a.needs_config = "bus link lost" if a.configured else a.needs_config
                 a.configured = False
+                # what the drives reported is forgotten: the link may come back to other drives
+                # (restarted, replaced), and a position from before, still within the watchdog
+                # after a quick restart, would let a recovery hold them where they no longer stand
+                a.tpdo_time = a.heartbeat_time = None
             self._reconnect_at = time.monotonic() + self.config.reconnect_period
         if bus is not None:
             try:

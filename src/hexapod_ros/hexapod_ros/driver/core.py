@@ -346,11 +346,20 @@ class BusDriverCore:
         return FrameArray.concat(out)
 
     def link_lost(self, reason: str, now: float) -> None:
-        """The bus is gone: every hexapod on it faults (each recovers on its own)."""
+        """The bus is gone: every hexapod on it faults (each recovers on its own), and what its
+        controllers reported is forgotten: the link may come back to other controllers (restarted,
+        replaced, a simulator started again), whose axes stand elsewhere. Only their own statuses
+        and heartbeats, after the return, may allow a recovery and say where a hold holds:
+        positions from before, still within the watchdog after a quick restart, would command
+        the new controllers to move there."""
         self.link_up = False
         self.stats.link_errors += 1
         for i in range(self.n):
             self._latch(i, f"bus link lost: {reason}", now)
+        self.known[:] = False
+        self.fresh[:] = False
+        self.status_time[:] = np.nan
+        self.heartbeat_time[:] = np.nan
 
     def link_restored(self, now: float) -> None:
         self.link_up = True
@@ -385,8 +394,8 @@ class BusDriverCore:
         # low status rate its first status may come after the first look
         stale = live & (seen - np.where(np.isnan(self.status_time), self.watch_since, self.status_time)
                         > cfg.watchdog_timeout)
-        silent = live & (np.isnan(self.heartbeat_time)
-                         | (seen - np.nan_to_num(self.heartbeat_time) > cfg.heartbeat_timeout))
+        silent = live & (seen - np.where(np.isnan(self.heartbeat_time), self.watch_since, self.heartbeat_time)
+                         > cfg.heartbeat_timeout)
         # an axis that acknowledged none of the commands sent to it for ack_timeout x max_retries
         # faults then, however many newer commands keep arriving
         first = self.first_unacked

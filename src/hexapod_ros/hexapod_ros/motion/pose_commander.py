@@ -144,12 +144,16 @@ class PoseCommander:
     _target_lengths: np.ndarray | None = None  # the last sample of the move [m]
 
     # ------------------------------------------------------------------ driver
-    def driver_changed(self, state: str, executes: bool, refusal: str, latched: bool) -> bool:
+    def driver_changed(self, state: str, executes: bool, refusal: str, latched: bool, link_up: bool = True) -> bool:
         """The driver reports `state` (DriverState value); `executes`: it executes leg commands;
-        `refusal`: why not (names the way out); `latched`: a stop or fault that needs ~/recover.
-        Returns True when this commander's state changed."""
+        `refusal`: why not (names the way out); `latched`: a stop or fault that needs ~/recover;
+        `link_up`: its bus is there. Returns True when this commander's state changed."""
         before = (self.state, self.reason)
         self.driver_state, self.driver_executes = state, executes
+        if not link_up:
+            # the bus may come back to other controllers, standing elsewhere: the next move
+            # starts from a pose measured after the return, never from one measured before
+            self.estimate = self.last_lengths = None
         if not executes:
             self._abandon()
             if latched:
@@ -221,7 +225,8 @@ class PoseCommander:
         if self.state == PoseStatus.FAULT:
             self._abandon()
             if self.driver_executes:
-                self._set(PoseStatus.IDLE)
+                self._set(PoseStatus.IDLE if self.estimate is not None else PoseStatus.UNAVAILABLE,
+                          "" if self.estimate is not None else NO_MEASURED_POSE)
             else:
                 self._set(PoseStatus.UNAVAILABLE, "the driver does not execute motion yet")
 

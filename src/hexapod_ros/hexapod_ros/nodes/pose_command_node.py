@@ -270,7 +270,7 @@ class PoseCommandNode(Node):
             self._log(ERROR, "refused", f"{h.namespace}: fault: {h.commander.reason}")
             self._publish_status(h, force=True)
         latched = status.state in LATCHED_DRIVER_STATES or (not status.link_up and status.state != DriverState.INACTIVE)
-        if h.commander.driver_changed(status.state, status.accepts_motion, status.refusal(), latched):
+        if h.commander.driver_changed(status.state, status.accepts_motion, status.refusal(), latched, status.link_up):
             self._drop_pending(h, f"the driver is {status.state} since")
             c = h.commander
             text = f"{h.namespace}: {c.state}: {c.reason}" if c.reason else f"{h.namespace}: {c.state}"
