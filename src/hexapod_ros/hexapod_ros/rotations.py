@@ -87,17 +87,36 @@ def unit_quaternion_to_rpy(x: float, y: float, z: float, w: float) -> tuple[floa
             math.atan2(2 * (x * y + z * w), 1 - 2 * (y * y + z * z)))
 
 
+def pose_values(position, quaternion) -> tuple[tuple[float, float, float], tuple[float, float, float, float], float]:
+    """position (3,) and a quaternion (x, y, z, w) -> their values as Python floats and the
+    quaternion's norm, or ValueError naming the part that is not finite. The first step of every
+    reading of a ROS pose (a command, a feedback pose): Python floats, because it runs per message
+    on paths where a dozen small numpy calls cost more than the arithmetic."""
+    px, py, pz = (float(v) for v in position)
+    qx, qy, qz, qw = (float(v) for v in quaternion)
+    if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(pz)):
+        raise ValueError(f"non-finite position {[px, py, pz]}")
+    if not (math.isfinite(qx) and math.isfinite(qy) and math.isfinite(qz) and math.isfinite(qw)):
+        raise ValueError(f"non-finite orientation quaternion {[qx, qy, qz, qw]}")
+    return (px, py, pz), (qx, qy, qz, qw), math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+
+
+def rpy_of(quaternion: tuple[float, float, float, float], norm: float) -> tuple[float, float, float]:
+    """A quaternion (x, y, z, w) of norm `norm` (> 0) -> roll, pitch, yaw [rad] of its rotation."""
+    qx, qy, qz, qw = quaternion
+    return unit_quaternion_to_rpy(qx / norm, qy / norm, qz / norm, qw / norm)
+
+
 def pose_from_quaternion(position, quaternion) -> np.ndarray | None:
     """position (3,) [m] and a quaternion (x, y, z, w) of any norm -> (6,) pose [m, rad] (roll,
     pitch, yaw after normalising), or None when a value is not finite or the norm is under 0.5
     (not a rotation). Feedback readers use it (a master's pose and target in the surface manager,
-    162 of each at the status rate, and the markers), so it runs in Python floats as
-    `unit_quaternion_to_rpy` does; a command is checked more strictly by the pose commander."""
-    px, py, pz = (float(v) for v in position)
-    qx, qy, qz, qw = (float(v) for v in quaternion)
-    if not all(map(math.isfinite, (px, py, pz, qx, qy, qz, qw))):
+    162 of each at the status rate, and the markers); a command is checked more strictly by the
+    pose commander, from the same `pose_values`."""
+    try:
+        p, q, norm = pose_values(position, quaternion)
+    except ValueError:
         return None
-    norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
     if norm < 0.5:
         return None
-    return np.array([px, py, pz, *unit_quaternion_to_rpy(qx / norm, qy / norm, qz / norm, qw / norm)])
+    return np.array([*p, *rpy_of(q, norm)])

@@ -32,7 +32,7 @@ from hexapod_ros.errors import HexapodError
 from hexapod_ros.kinematics import Hexapod
 from hexapod_ros.kinematics.limits import format_number
 from hexapod_ros.motion.trajectory import MotionLimits, StraightMove, plan_straight_move
-from hexapod_ros.rotations import unit_quaternion_to_rpy
+from hexapod_ros.rotations import pose_values, rpy_of
 
 #: control periods the stream may advance along a path in one control step (see _advance)
 MAX_PATH_ADVANCE = 2.0
@@ -91,14 +91,10 @@ def target_from_message(hexapod: Hexapod, position, quaternion, frame_id: str,
     are those of the base). A quaternion within `quaternion_tolerance` of unit norm is normalised.
     """
     frames = hexapod.config.frames
-    # Python floats, not arrays: this runs once per pose_cmd, on its way to the first step frame
-    px, py, pz = (float(v) for v in position)
-    qx, qy, qz, qw = (float(v) for v in quaternion)
-    if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(pz)):
-        raise CommandRejected(f"non-finite position {[px, py, pz]}")
-    if not (math.isfinite(qx) and math.isfinite(qy) and math.isfinite(qz) and math.isfinite(qw)):
-        raise CommandRejected(f"non-finite orientation quaternion {[qx, qy, qz, qw]}")
-    norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+    try:
+        (px, py, pz), q, norm = pose_values(position, quaternion)
+    except ValueError as exc:
+        raise CommandRejected(str(exc)) from None
     if abs(norm - 1.0) > quaternion_tolerance:
         raise CommandRejected(
             f"orientation quaternion norm {norm:.6g} is far from 1 (tolerance {quaternion_tolerance:g})")
@@ -109,7 +105,7 @@ def target_from_message(hexapod: Hexapod, position, quaternion, frame_id: str,
     else:
         raise CommandRejected(
             f"frame_id {frame_id!r} is neither the base frame {frames.base!r} nor the home frame {frames.home!r}")
-    return np.array([ox + px, oy + py, oz + pz, *unit_quaternion_to_rpy(qx / norm, qy / norm, qz / norm, qw / norm)])
+    return np.array([ox + px, oy + py, oz + pz, *rpy_of(q, norm)])
 
 
 def describe_pose(pose) -> str:
