@@ -244,6 +244,9 @@ def stats(values) -> dict:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--moves", type=int, default=50)
+    parser.add_argument("--switch-interval", type=float, default=None, metavar="S",
+                        help="the interpreter's thread switch interval in the bringup's process [s] "
+                             "(sys.setswitchinterval; default: Python's, 0.005)")
     parser.add_argument("--observe", type=int, metavar="PORT", help=argparse.SUPPRESS)
     parser.add_argument("--operate", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -254,6 +257,8 @@ def main() -> int:
     from hexapod_ros.motion.trajectory import plan_straight_move
     from hexapod_ros.nodes.bringup import BringupOptions, HexapodBringup
 
+    if args.switch_interval is not None:
+        sys.setswitchinterval(args.switch_interval)
     port = free_port()
     sim = SimDriverProcess(hexapod_ids="1", pty=False, tcp_port=port).start()
     url = f"socket://127.0.0.1:{port}"
@@ -315,6 +320,7 @@ def main() -> int:
             "settle_10mm_move_s": None if t_idle is None else t_idle - t0,
             "planned_10mm_move_duration_s": duration,
             "limits": {"linear_speed_m_s": cfg.max_linear_speed, "linear_acceleration_m_s2": cfg.max_linear_acceleration},
+            "switch_interval_s": sys.getswitchinterval(),
             "transport": "slcan over socket://127.0.0.1 to the simulator process; observer: another TCP host; "
                          "operator: a process of its own",
         }, indent=2))

@@ -580,6 +580,28 @@ def test_simulator_restart_needs_recover_and_nothing_moves_behind_the_users_back
     assert r.wait_steps([300] * 3 + [0] * 3)
 
 
+def test_a_recovery_as_soon_as_the_link_returns_holds_the_new_controllers_where_they_stand(rig, processes):
+    """A simulator restarted within the watchdog (here 30 s: every restart is): the old
+    controllers' last statuses still look current, but they are not these controllers'. Recovered
+    as soon as the link is up, the driver waits for the new statuses and holds the axes at 0, where
+    they stand; it used to hold them at the old 500 steps, and they moved there."""
+    r = rig(overrides={"watchdog_timeout": 30.0, "heartbeat_timeout": 30.0})
+    r.send([H0 + 0.001] * 3 + [L0] * 3)
+    assert r.wait_steps([500] * 3 + [0] * 3)
+    processes.stop(r.sim)
+    assert wait_for(lambda: not r.node.snapshot()["link_up"], TIMEOUT)
+    # the new simulator's statuses 2 a second: its first comes up to 0.5 s after the link returns,
+    # the window in which only the old controllers' statuses are known
+    r.sim_args += ["--status-rate", "2"]
+    r.sim = r.start_sim()
+    assert wait_for(lambda: r.node.snapshot()["link_up"], TIMEOUT)
+    assert wait_for(lambda: r.call("recover").success, TIMEOUT) and r.state() == "ready"
+    assert wait_for(lambda: r.commands_received() == [1] * 6, TIMEOUT)
+    axes = r.sim_state()["axes"]
+    assert all(a["last_command"]["target_steps"] == 0 for a in axes.values()), axes
+    assert all(a["steps"] == 0 and a["moves_started"] == 0 for a in axes.values()), axes
+
+
 def test_configure_fails_without_heartbeat(rig):
     r = rig(sim_args=["--fault", "heartbeat-loss"], overrides={"configure_timeout": 0.5}, start=False)
     assert r.node.trigger_configure() == TransitionCallbackReturn.FAILURE
