@@ -446,6 +446,25 @@ def test_after_the_link_returns_only_the_controllers_own_reports_count():
     assert core.mode[0] == DriverState.READY
 
 
+def test_an_activation_before_every_axis_reported_holds_them_once_they_have():
+    """Heartbeats came, statuses not yet (a slow status rate): the activation has nothing to
+    hold. The hold goes out, once, when the last axis reports, where each stands and enabled;
+    before, the controllers stayed disabled until the first leg command."""
+    core = make_core()
+    core.opened(0.0)
+    feed_heartbeat(core, 0.0)
+    assert len(core.activate(0.01)) == 0 and core.mode[0] == DriverState.READY
+    codec_frames = codec.encode_axis_statuses(int(core.ids[0]), np.arange(3), [5, 6, 7], int(AxisState.IDLE),
+                                              True, True, False, False, np.zeros(3, dtype=np.int64), 0, 0)
+    out, _ = feed(core, codec_frames, 0.1)
+    assert len(out) == 0  # three of six: still nothing known to hold
+    out, _ = feed_status(core, 0.2, steps=(5, 6, 7, 8, 9, 10), seq=0)
+    assert targets(out) == [5, 6, 7, 8, 9, 10] and all(decoded(out).commands["enable"])
+    out, _ = feed_status(core, 0.3, steps=(5, 6, 7, 8, 9, 10))
+    assert len(out) == 0  # once
+    assert core.command_lengths(0, core.mapping.lengths_of(0, [5, 6, 7, 8, 9, 12]), 0.0, 0.31).ok
+
+
 def test_silence_is_judged_up_to_when_the_bus_was_really_read():
     """A reader thread starved of the CPU reads late; that is not silent controllers. Silence is
     judged up to the moment the bus was read, and a reader stalled far beyond the watchdog is a

@@ -246,6 +246,12 @@ class BusDriverCore:
         statuses = decoded.statuses
         if len(statuses.get("index", ())):
             out.append(self._on_statuses(mine[statuses["index"]], decoded.axis[statuses["index"]], statuses, now))
+            # activated before every axis had reported (a slow status rate): the activation's
+            # hold, where they stand, goes out as soon as they all have, so that no controller is
+            # left disabled (unpowered) by an activation that found nothing to hold
+            for i in np.flatnonzero(self.known.all(axis=1) & ~self.has_target.any(axis=1)):
+                if self.mode[i] in (DriverState.READY, DriverState.DISABLED):
+                    out.append(self._hold_frames(int(i), now, enable=self.enabled[i]))
         ready = np.flatnonzero(self.fresh.all(axis=1))
         if ready.size:
             self.fresh[ready] = False
