@@ -158,11 +158,17 @@ class PoseCommander:
             elif self.state != PoseStatus.FAULT:
                 self._set(PoseStatus.UNAVAILABLE, refusal)
         elif self.state == PoseStatus.UNAVAILABLE:
-            if self.estimate is None:  # a command now could only be refused: say so before one comes
-                self._set(PoseStatus.UNAVAILABLE, NO_MEASURED_POSE)
-            else:
-                self._set(PoseStatus.IDLE)  # executes again: nothing moves until a new command
+            self._executing()
         return (self.state, self.reason) != before
+
+    def _executing(self) -> None:
+        """The driver executes motion (again): IDLE, and nothing moves until a new command; or,
+        with no measured pose, UNAVAILABLE saying so (a command now could only be refused: say so
+        before one comes)."""
+        if self.estimate is None:
+            self._set(PoseStatus.UNAVAILABLE, NO_MEASURED_POSE)
+        else:
+            self._set(PoseStatus.IDLE)
 
     def _abandon(self) -> None:
         """Stop streaming and forget the move: the next one is planned from the measured pose."""
@@ -221,8 +227,7 @@ class PoseCommander:
         if self.state == PoseStatus.FAULT:
             self._abandon()
             if self.driver_executes:
-                self._set(PoseStatus.IDLE if self.estimate is not None else PoseStatus.UNAVAILABLE,
-                          "" if self.estimate is not None else NO_MEASURED_POSE)
+                self._executing()
             else:
                 self._set(PoseStatus.UNAVAILABLE, "the driver does not execute motion yet")
 
