@@ -109,6 +109,7 @@ class BusDriverCore:
         self.sent_at = np.full((n, _SEQ), np.nan)  # send time of each sequence per hexapod
         self.target = np.zeros(shape, dtype=np.int64)
         self.has_target = np.zeros(shape, dtype=bool)
+        self.hold_owed: set[int] = set()  # hexapods whose last hold found an axis not yet reported
         self.flags = np.zeros((n, 4), dtype=bool)  # enable, home, stop, clear_fault of the last command set
         self.outstanding = np.zeros(shape, dtype=bool)  # the last command set not yet echoed
         self.first_unacked = np.full(shape, _UNSET, dtype=np.int64)  # oldest sequence not acknowledged since
@@ -185,7 +186,9 @@ class BusDriverCore:
         """Commands that keep every axis of hexapod `index` where it stands, with `flags`."""
         steps = self._measured_steps(index)
         if steps is None:
+            self.hold_owed.add(index)
             return FrameArray.empty()
+        self.hold_owed.discard(index)
         self.mapping.hold(index, steps)
         return self._commands(index, steps, now, **flags)
 
@@ -246,12 +249,12 @@ class BusDriverCore:
         statuses = decoded.statuses
         if len(statuses.get("index", ())):
             out.append(self._on_statuses(mine[statuses["index"]], decoded.axis[statuses["index"]], statuses, now))
-            # activated before every axis had reported (a slow status rate): the activation's
-            # hold, where they stand, goes out as soon as they all have, so that no controller is
-            # left disabled (unpowered) by an activation that found nothing to hold
-            for i in np.flatnonzero(self.known.all(axis=1) & ~self.has_target.any(axis=1)):
-                if self.mode[i] in (DriverState.READY, DriverState.DISABLED):
-                    out.append(self._hold_frames(int(i), now, enable=self.enabled[i]))
+            # a hold that found an axis not yet reported (an activation at a slow status rate)
+            # goes out as soon as they all have, so that no controller is left disabled
+            # (unpowered); a set looked at only while not empty: nothing on the busy path after
+            for i in sorted(self.hold_owed):
+                if self.known[i].all() and self.mode[i] in (DriverState.READY, DriverState.DISABLED):
+                    out.append(self._hold_frames(i, now, enable=self.enabled[i]))
         ready = np.flatnonzero(self.fresh.all(axis=1))
         if ready.size:
             self.fresh[ready] = False
