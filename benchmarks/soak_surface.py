@@ -29,7 +29,7 @@ from pathlib import Path
 from hexapod_ros.child_process import descendants, stop_process
 from hexapod_ros.deploy.host import HostProcesses, start_recorder
 from hexapod_ros.deploy.run import write_simulated, write_surface_yaml
-from hexapod_ros.memory import keep_large_blocks_mapped
+from hexapod_ros.memory import freeze_startup_objects, keep_large_blocks_mapped, release_free_memory_every
 from hexapod_ros.surface.deployment import SIM_TRANSPORTS
 
 
@@ -188,6 +188,7 @@ def main() -> int:
     work = tempfile.TemporaryDirectory(prefix="hexapod-soak-")
     workdir = Path(work.name)
     keep_large_blocks_mapped()  # this process is the manager's, as in `surface run`
+    release_free_memory_every()
     deployment, deployment_file = write_simulated(workdir, model.n_masters, args.control_rate, args.transport)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     bag = workdir / "bag"
@@ -206,6 +207,7 @@ def main() -> int:
         session.wait_for_masters(300)
         if args.record:
             session.wait_for_recorder(RECORD_ALL, 300)
+        freeze_startup_objects()  # as `surface run` does once the surface is up
         meter.thread.start()
         session.m.measuring = True
         t0, wall0 = time.monotonic(), time.time()

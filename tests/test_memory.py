@@ -35,3 +35,61 @@ def _mapped(mode: str) -> str:
 def test_a_large_temporary_after_a_larger_free_is_mapped_only_with_the_threshold_kept():
     assert _mapped("off") == "False"  # glibc's default: from the heap, a hole once freed
     assert _mapped("on") == "True"
+
+
+FREEZE_PROBE = r"""
+import gc, sys, weakref
+from hexapod_ros.memory import freeze_startup_objects
+
+class Node:  # stands in for what a process builds at start-up
+    pass
+
+built = [Node() for _ in range(50_000)]
+if sys.argv[1] == "on":
+    assert freeze_startup_objects() >= len(built)
+tracked = len(gc.get_objects())  # what a full collection walks: the frozen ones are not among them
+freed = []
+probe = weakref.ref(built[0], lambda _: freed.append(True))
+del built  # reference counting still frees a frozen object
+print(tracked < 50_000, bool(freed))
+"""
+
+
+def _frozen(mode: str) -> str:
+    done = subprocess.run([sys.executable, "-c", FREEZE_PROBE, mode], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    return done.stdout.strip()
+
+
+def test_a_full_collection_after_the_freeze_does_not_walk_the_start_up_objects_which_are_still_freed():
+    assert _frozen("off") == "False True"
+    assert _frozen("on") == "True True"
+
+
+RELEASE_PROBE = r"""
+import ctypes, sys
+from hexapod_ros.memory import release_free_memory
+
+def resident() -> int:  # [bytes]
+    import os
+    return int(open("/proc/self/statm").read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+blocks = [ctypes.create_string_buffer(2000) for _ in range(60_000)]  # ~120 MB from the heap
+kept = blocks[::200]  # one in 200 kept: the heap cannot shrink from its top, the holes stay resident
+del blocks
+before = resident()
+if sys.argv[1] == "on":
+    assert release_free_memory()
+print(before - resident() > 50_000_000)
+"""
+
+
+def _released(mode: str) -> str:
+    done = subprocess.run([sys.executable, "-c", RELEASE_PROBE, mode], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    return done.stdout.strip()
+
+
+def test_the_free_memory_inside_the_heap_goes_back_to_the_system_only_when_released():
+    assert _released("off") == "False"  # glibc's free keeps the holes between live blocks resident
+    assert _released("on") == "True"

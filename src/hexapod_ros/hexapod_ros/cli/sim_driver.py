@@ -121,6 +121,7 @@ def run_sim_driver(args) -> int:
 
     from hexapod_ros.config_loading import ConfigError
     from hexapod_ros.kinematics.geometry import HexapodConfig
+    from hexapod_ros.memory import freeze_startup_objects
     from hexapod_ros.sim.bus import SimBus, default_axis_params
     from hexapod_ros.sim.server import SlcanServer
 
@@ -176,6 +177,7 @@ def run_sim_driver(args) -> int:
     for channel in server.channels:
         print(channel, flush=True)
     logging.getLogger("hexapod_ros.sim").info("serving buses %s on %s", id_sets, server.channels)
+    freeze_startup_objects()  # the buses and the server live as long as the process (hexapod_ros.memory)
     server.run()
     return 0
 

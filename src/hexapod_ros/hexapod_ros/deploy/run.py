@@ -21,7 +21,7 @@ import yaml
 from hexapod_ros.child_process import stop_process
 from hexapod_ros.config_loading import default_config_path
 from hexapod_ros.deploy.host import HostProcesses, start_recorder
-from hexapod_ros.memory import keep_large_blocks_mapped
+from hexapod_ros.memory import freeze_startup_objects, keep_large_blocks_mapped, release_free_memory_every
 from hexapod_ros.sim.process import free_port_block
 from hexapod_ros.surface.deployment import RECORDER, Deployment, planned_bus_count, simulated
 
@@ -102,6 +102,7 @@ def run_manager(deployment_file: str, elevations=None, settle_timeout: float = 1
     import time
 
     keep_large_blocks_mapped()  # the manager's fits (hexapod_ros.memory)
+    release_free_memory_every()
 
     from rclpy.parameter import Parameter
 
@@ -165,6 +166,7 @@ def run_surface(o: RunOptions, stop_flag=None) -> dict:
     import time
 
     keep_large_blocks_mapped()  # the manager runs in this process (hexapod_ros.memory)
+    releasing = release_free_memory_every()
 
     from hexapod_ros.nodes.surface_manager_node import build_model
     from hexapod_ros.nodes.surface_sweep import RECORD_ALL, SweepSession
@@ -214,6 +216,7 @@ def run_surface(o: RunOptions, stop_flag=None) -> dict:
             result.update(session.wait_for_recorder(regex, o.startup_timeout))
             result["bag"] = o.record
         result["startup_s"] = time.monotonic() - t_start
+        freeze_startup_objects()  # the manager's model and per-master state live as long as the run
         log(f"{model.n_masters} masters up on {len(deployment.buses)} CAN buses in {len(deployment.sectors)} sector "
             f"process(es) after {result['startup_s']:.1f} s")
         result["sweep_started_wall_s"] = time.time()  # for a bag check: what the sweep's recording must hold
@@ -228,6 +231,7 @@ def run_surface(o: RunOptions, stop_flag=None) -> dict:
                 pass
         return result
     finally:
+        releasing.set()
         if session is not None:
             session.close()
         host.stop()

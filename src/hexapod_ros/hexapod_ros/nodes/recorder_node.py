@@ -70,12 +70,16 @@ from hexapod_ros.bag.rosbag2_metadata import (
     RELIABILITY_NAMES,
     QosProfile,
 )
+from hexapod_ros.memory import freeze_startup_objects, release_free_memory_every
 
 _INFINITE_NS = 0x7FFFFFFFFFFFFFFF
 #: Depth the recorder asks for (keep last): what the middleware holds for the recording thread
 #: while it compresses a chunk, waits out its wake spacing or gets no CPU on a loaded machine
 #: (0.4 s of one topic at 25 000 messages/s). Memory is taken only by messages waiting.
 RECORDER_DEPTH = 10000
+#: [s] `hexapod-ros record` keeps its objects out of later garbage collections once the number of
+#: topics it records has not changed for this long (a freeze costs one full collection)
+FREEZE_AFTER_QUIET = 5.0
 #: Messages taken from one subscription per wake, so that one busy topic does not hold the
 #: others; a topic that had more is served again at once, without the wake spacing.
 TAKE_LIMIT = 1000
@@ -615,6 +619,7 @@ def run_recorder(args: argparse.Namespace, ros_args: list[str] | None = None) ->
     rclpy.init(args=["hexapod-ros", *(ros_args or [])], context=context,
                signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
     node = None
+    releasing = release_free_memory_every()  # the backlog's free memory back (hexapod_ros.memory)
     try:
         try:
             node = RecorderNode(output, topics, args.regex, args.exclude_regex,
@@ -628,13 +633,22 @@ def run_recorder(args: argparse.Namespace, ros_args: list[str] | None = None) ->
         # the node's own thread.
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
+        frozen_topics, changed_at = 0, time.monotonic()
         while not stop.is_set() and not node.failure:
             executor.spin_once(timeout_sec=0.1)
+            # the subscriptions are built as the graph scans find topics: once their number has
+            # held for a while, what exists is kept out of later collections (hexapod_ros.memory)
+            if len(node.topic_types) != frozen_topics:
+                frozen_topics, changed_at = len(node.topic_types), time.monotonic()
+            elif changed_at is not None and time.monotonic() - changed_at > FREEZE_AFTER_QUIET:
+                freeze_startup_objects()
+                changed_at = None
         if node.failure:
             print(f"hexapod-ros record: {node.failure}", file=sys.stderr)
             return 1
         return 0
     finally:
+        releasing.set()
         if node is not None:
             node.close()
             total = sum(node.message_counts.values())

@@ -32,6 +32,7 @@ from rclpy.context import Context
 from rclpy.node import Node
 
 from hexapod_ros.interrupts import ctrl_c_seen
+from hexapod_ros.memory import freeze_startup_objects
 from hexapod_ros.nodes.graph import DuplicateNode, ensure_unique
 
 #: [s] from the stop request to the process's end, past which the stop counts as hung: above the
@@ -145,6 +146,7 @@ def run_nodes(build: Callable[[Context], tuple[list[Node], Callable[[], bool] | 
             executor.add_node(node)
         if start is not None and not start():
             code = 1
+        freeze_startup_objects()  # what was built lives as long as the process (hexapod_ros.memory)
         while code == 0 and not stop.is_set() and context.ok():
             executor.spin_once(timeout_sec=0.1)
     finally:
