@@ -11,7 +11,8 @@ simulator and the master recovered through its `pose_command/recover` service, a
 reached again at the next elevation.
 
 Reported: the resident memory of every process (after the first minute and at the end, and
-the growth), control steps and late ones, the elevation cycles, every fault and its recovery,
+the growth), control steps and late ones (and when the late ones came: seconds into the run,
+how many), the elevation cycles, every fault and its recovery,
 and the bag: readable by the `mcap` library, messages per topic kind, and whether the
 recorder's own count equals what the files hold.
 """
@@ -197,7 +198,8 @@ def main() -> int:
     recorder = session = None
     result: dict = {"benchmark": "surface_soak", "minutes": args.minutes, "control_rate_hz": args.control_rate,
                     "bag_split_s": args.split if args.record else None, "transport": args.transport,
-                    "masters": model.n_masters, "buses": len(deployment.buses), "cycles": [], "faults": []}
+                    "masters": model.n_masters, "buses": len(deployment.buses), "cycles": [], "faults": [],
+                    "late_steps_when": []}
     try:
         if args.record:
             recorder = start_recorder(str(bag), RECORD_ALL, env, split_s=args.split, stdout=sys.stderr)
@@ -214,6 +216,7 @@ def main() -> int:
         end = t0 + 60.0 * args.minutes
         el, direction, next_fault, k_fault = 15.0, 1.0, t0 + args.fault_every, 7
         pending = None  # (master, injected at) of a fault under way
+        late_seen = 0
         while time.monotonic() < end:
             if pending is None and time.monotonic() >= next_fault:
                 k = k_fault % model.n_masters
@@ -230,6 +233,10 @@ def main() -> int:
             row = session.elevation(el, args.settle_timeout,
                                     frozenset() if pending is None else frozenset({pending[0]}))
             result["cycles"].append(round(row["cycle_s"], 3))
+            late_now = session.totals()["late_steps"]
+            if late_now > late_seen:  # when they came, to set beside the faults and the bag's splits
+                result["late_steps_when"].append([round(time.monotonic() - t0, 1), late_now - late_seen])
+                late_seen = late_now
             if not row["all_reached"] and pending is None:
                 log(f"{el:.1f} deg: not all reached: {row['not_reached']}")
             if pending is not None:
