@@ -13,8 +13,8 @@ Python's cyclic garbage collector: a full (oldest-generation) collection walks e
 collector tracks, and what a node builds at start-up (messages, publishers, the kinematics and
 the model, ~80,000 objects in a sector) is most of them and lives as long as the process. A full
 collection stops the interpreter for as long as the walk takes: 52-62 ms in a sector of the
-default surface at 10 Hz, up to 143 ms in its recorder (gc.callbacks, one sweep, this 2-core
-machine), against a control period of 100 ms. `freeze_startup_objects` moves what exists once a
+default surface at 10 Hz, 143-192 ms in its recorder (gc.callbacks, a 6-elevation sweep, this
+2-core machine), against a control period of 100 ms. `freeze_startup_objects` moves what exists once a
 process is up into the collector's permanent generation (gc.freeze), so later collections walk
 only what came since. Reference counting still frees those objects; only a reference cycle
 among them would never be collected, which for objects that live as long as the process is no
@@ -37,7 +37,8 @@ from functools import lru_cache
 M_MMAP_THRESHOLD = -3  # glibc <malloc.h>
 LARGE_BLOCK = 128 * 1024  # [bytes] glibc's own initial threshold
 #: [s] between two releases of the allocator's free memory in the manager's and the recorder's
-#: processes (one release takes a few ms)
+#: processes (a release took 7 ms with 120 MB of holes to return, 0.2-1.4 ms with none, beside a
+#: CI run on this machine)
 RELEASE_PERIOD = 30.0
 
 
