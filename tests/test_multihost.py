@@ -257,7 +257,10 @@ def test_the_surface_over_hosts_survives_a_cut_and_a_killed_host(network, proces
         # leaves room for the manager's re-fit as the masters come back (a first target computed
         # with them still held, then the final one), not for a replay
         lo, hi = np.minimum(held, final) - 100, np.maximum(held, final) + 100
-        assert all(((lo <= s) & (s <= hi)).all() for _, _, s in after), (held.tolist(), final.tolist())
+        outside = [(round(a - t_restore, 2), cut_masters[m], s[m].tolist(), lo[m].tolist(), hi[m].tolist())
+                   for a, _, s in after for m in range(len(cut_masters)) if not ((lo[m] <= s[m]) & (s[m] <= hi[m])).all()]
+        assert not outside, f"after the restore, outside held..final +-100 steps (s after, master, steps, lo, hi): " \
+                            f"{outside[:4]} of {len(outside)}"
         assert not np.array_equal(held, final)
         assert peak_speed(after) < JUMP_SPEED
         print(f"restore: back after {probe.first_time(lambda s: s['lost_masters'] == [], wall_restore) - wall_restore:.2f} s")
