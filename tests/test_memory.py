@@ -26,15 +26,16 @@ print(libc.mallinfo2().hblkhd >= temporary.nbytes)
 """
 
 
-def _mapped(mode: str) -> str:
-    done = subprocess.run([sys.executable, "-c", PROBE, mode], capture_output=True, text=True, timeout=60)
+def _run(probe: str, mode: str) -> str:
+    """What `probe` prints, run in an interpreter of its own with argv[1] = `mode`."""
+    done = subprocess.run([sys.executable, "-c", probe, mode], capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
     return done.stdout.strip()
 
 
 def test_a_large_temporary_after_a_larger_free_is_mapped_only_with_the_threshold_kept():
-    assert _mapped("off") == "False"  # glibc's default: from the heap, a hole once freed
-    assert _mapped("on") == "True"
+    assert _run(PROBE, "off") == "False"  # glibc's default: from the heap, a hole once freed
+    assert _run(PROBE, "on") == "True"
 
 
 FREEZE_PROBE = r"""
@@ -55,15 +56,9 @@ print(tracked < 50_000, bool(freed))
 """
 
 
-def _frozen(mode: str) -> str:
-    done = subprocess.run([sys.executable, "-c", FREEZE_PROBE, mode], capture_output=True, text=True, timeout=60)
-    assert done.returncode == 0, done.stderr
-    return done.stdout.strip()
-
-
 def test_a_full_collection_after_the_freeze_does_not_walk_the_start_up_objects_which_are_still_freed():
-    assert _frozen("off") == "False True"
-    assert _frozen("on") == "True True"
+    assert _run(FREEZE_PROBE, "off") == "False True"
+    assert _run(FREEZE_PROBE, "on") == "True True"
 
 
 RELEASE_PROBE = r"""
@@ -84,12 +79,6 @@ print(before - resident() > 50_000_000)
 """
 
 
-def _released(mode: str) -> str:
-    done = subprocess.run([sys.executable, "-c", RELEASE_PROBE, mode], capture_output=True, text=True, timeout=60)
-    assert done.returncode == 0, done.stderr
-    return done.stdout.strip()
-
-
 def test_the_free_memory_inside_the_heap_goes_back_to_the_system_only_when_released():
-    assert _released("off") == "False"  # glibc's free keeps the holes between live blocks resident
-    assert _released("on") == "True"
+    assert _run(RELEASE_PROBE, "off") == "False"  # glibc's free keeps the holes between live blocks resident
+    assert _run(RELEASE_PROBE, "on") == "True"

@@ -77,6 +77,7 @@ def write_simulated(workdir: Path, n_masters: int, control_rate: float, transpor
 def sweep(session, elevations, settle_timeout: float, result: dict, log=print) -> None:
     """The elevation sweep of a running surface (nodes/surface_sweep.SweepSession): per elevation
     a row in result["rows"], then the control-step and bus totals and the manager's update times."""
+    freeze_startup_objects()  # the manager's model and per-master state live as long as the run
     session.m.measuring = True
     for el in elevations:
         row = session.elevation(el, settle_timeout)
@@ -216,7 +217,6 @@ def run_surface(o: RunOptions, stop_flag=None) -> dict:
             result.update(session.wait_for_recorder(regex, o.startup_timeout))
             result["bag"] = o.record
         result["startup_s"] = time.monotonic() - t_start
-        freeze_startup_objects()  # the manager's model and per-master state live as long as the run
         log(f"{model.n_masters} masters up on {len(deployment.buses)} CAN buses in {len(deployment.sectors)} sector "
             f"process(es) after {result['startup_s']:.1f} s")
         result["sweep_started_wall_s"] = time.time()  # for a bag check: what the sweep's recording must hold

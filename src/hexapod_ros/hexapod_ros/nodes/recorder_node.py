@@ -633,13 +633,13 @@ def run_recorder(args: argparse.Namespace, ros_args: list[str] | None = None) ->
         # the node's own thread.
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
-        frozen_topics, changed_at = 0, time.monotonic()
+        topics_seen, changed_at = 0, time.monotonic()
         while not stop.is_set() and not node.failure:
             executor.spin_once(timeout_sec=0.1)
             # the subscriptions are built as the graph scans find topics: once their number has
             # held for a while, what exists is kept out of later collections (hexapod_ros.memory)
-            if len(node.topic_types) != frozen_topics:
-                frozen_topics, changed_at = len(node.topic_types), time.monotonic()
+            if len(node.topic_types) != topics_seen:
+                topics_seen, changed_at = len(node.topic_types), time.monotonic()
             elif changed_at is not None and time.monotonic() - changed_at > FREEZE_AFTER_QUIET:
                 freeze_startup_objects()
                 changed_at = None

@@ -146,7 +146,8 @@ def run_nodes(build: Callable[[Context], tuple[list[Node], Callable[[], bool] | 
             executor.add_node(node)
         if start is not None and not start():
             code = 1
-        freeze_startup_objects()  # what was built lives as long as the process (hexapod_ros.memory)
+        else:
+            freeze_startup_objects()  # what was built lives as long as the process (hexapod_ros.memory)
         while code == 0 and not stop.is_set() and context.ok():
             executor.spin_once(timeout_sec=0.1)
     finally:
