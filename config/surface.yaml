@@ -33,3 +33,4 @@ manager:
   frame_id: hexapod_base      # frame of every pose_cmd (absolute platform pose in the base)
   refit_on_fault: true        # re-fit the healthy masters around a faulted/lost one
   resend_period: 1.0          # [s] re-send a command neither reached nor reported as the master's target
+  rejoin_period: 1.0          # [s] masters coming back join together, once none has come back for this long

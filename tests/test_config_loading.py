@@ -39,6 +39,20 @@ def test_errors_name_the_file_and_key(tmp_path, text, needle):
     assert needle in str(err.value) and str(path) in str(err.value)
 
 
+@pytest.mark.parametrize("text, needle", [
+    ("manager:\n  rejoin_period: 2.0\n", "rejoin_period must be >= 0 s and below manager.status_timeout"),
+    ("manager:\n  rejoin_perod: 0.5\n", "manager: unknown key(s) rejoin_perod"),
+])
+def test_surface_manager_settings_are_checked(tmp_path, text, needle):
+    from hexapod_ros.surface.config import SurfaceConfig
+    path = tmp_path / "surface.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        SurfaceConfig.from_yaml(path)
+    assert needle in str(err.value) and str(path) in str(err.value)
+    assert SurfaceConfig.from_yaml().manager.rejoin_period == 1.0  # the packaged file's
+
+
 def test_missing_file_is_a_config_error(tmp_path):
     with pytest.raises(ConfigError, match="cannot read"):
         HexapodConfig.from_yaml(tmp_path / "nope.yaml")

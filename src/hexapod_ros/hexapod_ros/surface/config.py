@@ -63,7 +63,10 @@ class ManagerConfig:
     spans three refreshes and a lost host is flagged within 2 s). publish_period [s]: surface
     state and /diagnostics cadence (a change of the lost set is published at once).
     resend_period [s]: a command neither reached nor reported as the master's target after this
-    long is sent again (a lost sample, a subscriber not yet matched).
+    long is sent again (a lost sample, a subscriber not yet matched). rejoin_period [s]: masters
+    coming back (or heard for the first time) join the surface together, once none has come
+    back for this long (a cut host's masters return over one 0.5 s refresh; see
+    surface/manager.py, RejoinGroup).
     frame_id: frame of every pose_cmd (the hexapod's base frame; poses are absolute in it).
     """
 
@@ -74,12 +77,15 @@ class ManagerConfig:
     frame_id: str = "hexapod_base"
     refit_on_fault: bool = True
     resend_period: float = 1.0
+    rejoin_period: float = 1.0
 
     def validate(self) -> None:
         require(self.position_tolerance > 0 and self.angle_tolerance > 0, "manager tolerances must be > 0")
         require(self.status_timeout > 0 and self.publish_period > 0, "manager periods must be > 0 s")
         require(bool(self.frame_id), "manager.frame_id must not be empty")
         require(self.resend_period > 0, "manager.resend_period must be > 0 s")
+        require(0 <= self.rejoin_period < self.status_timeout,
+                "manager.rejoin_period must be >= 0 s and below manager.status_timeout")
 
 
 @dataclass(frozen=True)

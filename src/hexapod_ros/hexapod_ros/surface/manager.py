@@ -10,7 +10,8 @@ their arrival times on the caller's clock [s]). From those it classifies every m
   faulted   its status says fault
   lost      neither pose nor status for `status_timeout` (its host cut off or dead, or a
             process that stopped), or none yet: a master not heard from is not assumed to be
-            anywhere or able to move; back (or there for the first time) when either arrives
+            anywhere or able to move; back (or there for the first time) once either arrives
+            and no other master has come back for `rejoin_period` (see `RejoinGroup`)
 
 and evaluates the surface from the reported poses (a master that never reported counts at home,
 a faulted or lost one at its last reported pose), so the RMS accounts for what is really there.
@@ -34,6 +35,10 @@ UNAVAILABLE = (REJECTED, FAULTED, LOST)
 #: [m, rad] a reported target is the command when they agree this closely (a PoseStamped's float
 #: round trip, quaternion included, is ~1e-15; the reach tolerances are micrometres)
 TARGET_MATCH = 1e-9
+#: a group of returning masters is admitted at the latest this many rejoin periods after its
+#: first one came back, however the others trickle in (masters that keep flapping in and out
+#: must not keep the ones that came back out of the surface for ever)
+REJOIN_LIMIT_PERIODS = 5
 #: Surface modes: commands follow the inputs (active), are frozen (held), or all masters home (parked).
 ACTIVE, HELD, PARKED = "active", "held", "parked"
 
@@ -70,6 +75,40 @@ def _optional(row: np.ndarray) -> np.ndarray | None:
 
 def _time(value: float) -> float | None:
     return None if np.isnan(value) else float(value)
+
+
+class RejoinGroup:
+    """The masters that came back from lost (or were heard for the first time) and are not yet
+    admitted: they join the surface together, once no other master has come back for
+    `period` [s] (at the latest REJOIN_LIMIT_PERIODS periods after the group's first).
+
+    Why a group: a cut host's masters come back one by one (each at its first refresh after the
+    link returns, over up to the sectors' 0.5 s refresh period). Re-fitting at each return
+    commands the ones back with the others still held at their stale poses, and the coupled
+    fit can send them far off (up to 2,600 steps, a 9 m surface with a 1.2 mm piston step), only
+    to bring them back at the next return. Admitting them together makes one fit, with all of
+    them free, and every move goes from where they stood to where they end."""
+
+    def __init__(self, n: int, period: float) -> None:
+        self.period = period
+        self.waiting = np.zeros(n, dtype=bool)
+        self.first = -np.inf
+        self.last = -np.inf
+
+    def open(self, now: float) -> bool:
+        return (now - self.last < self.period
+                and now - self.first < REJOIN_LIMIT_PERIODS * self.period)
+
+    def back(self, master: int, now: float) -> None:
+        if not self.open(now):
+            self.waiting[:] = False
+            self.first = now
+        self.waiting[master] = True
+        self.last = now
+
+    def held_out(self, now: float) -> np.ndarray:
+        """(M,) the masters back but not yet admitted at `now`."""
+        return self.waiting & self.open(now)
 
 
 class MasterTrack:
@@ -160,6 +199,7 @@ class SurfaceManager:
         self.solution: SurfaceSolution | None = None
         self._fitted_unavailable: frozenset[int] = frozenset()
         self._fitted_held: dict[int, np.ndarray] = {}
+        self.rejoining = RejoinGroup(self.n_masters, self.config.rejoin_period)
 
     # ------------------------------------------------------------------ inputs
     def set_elevation(self, degrees: float) -> None:
@@ -186,12 +226,20 @@ class SurfaceManager:
         return self.model.deformation(self.elevation_deg, self.zernike or None, self.measured, self.targets)
 
     # ------------------------------------------------------------------ feedback
+    def _heard(self, master: int, now: float) -> None:
+        """A pose or status arrives: a master lost until now (or never heard) is back."""
+        last = self.table.last_heard()[master]
+        if np.isnan(last) or now - last > self.config.status_timeout:
+            self.rejoining.back(master, now)
+
     def on_pose(self, master: int, pose: np.ndarray, now: float) -> None:
+        self._heard(master, now)
         self.table.pose[master] = pose
         self.table.pose_time[master] = now
 
     def on_status(self, master: int, state: str, reason: str, now: float) -> None:
         """A status: its PoseStatus state and reason."""
+        self._heard(master, now)
         t = self.table
         t.status[master], t.reason[master], t.status_time[master] = state, reason, now
         t.status_code[master] = _CODE.get(state, _CODE[PoseStatus.FAULT])
@@ -220,7 +268,9 @@ class SurfaceManager:
     def resends(self, now: float) -> dict[int, np.ndarray]:
         """Commands to send again: a command can be lost (a subscriber not yet matched, a
         dropped sample), so a master that after `resend_period` neither reached its command
-        nor reports it as its target gets it again. Unavailable masters are left alone."""
+        nor reports it as its target gets it again. Unavailable masters are left alone, and so
+        is every master the current fit holds: its command is from before it went away (e.g.
+        one published while its host was cut off) and must not reach it when it is back."""
         t = self.table
         with np.errstate(invalid="ignore"):
             due = ~np.isnan(t.command_time) & (now - t.command_time >= self.config.resend_period)
@@ -235,6 +285,7 @@ class SurfaceManager:
         with np.errstate(invalid="ignore"):
             accepted = self._differences(t.reported_target, t.command).max(axis=1) <= TARGET_MATCH
         due &= ~np.isin(states, UNAVAILABLE + (REACHED,)) & ~accepted
+        due[list(self._fitted_unavailable)] = False
         out = {}
         for k in np.flatnonzero(due):
             t.command_time[k] = now
@@ -258,8 +309,9 @@ class SurfaceManager:
         state[code == _CODE[PoseStatus.REJECTED]] = REJECTED
         # it cannot move (its driver is faulted, stopped, disabled or not homed)
         state[np.isin(code, (_CODE[PoseStatus.FAULT], _CODE[PoseStatus.UNAVAILABLE]))] = FAULTED
-        # never heard from, or not for status_timeout (NaN compares false: the first term)
-        state[np.isnan(last) | (now - last > self.config.status_timeout)] = LOST
+        # never heard from, or not for status_timeout (NaN compares false: the first term), or
+        # back and waiting for the rest of its group
+        state[np.isnan(last) | (now - last > self.config.status_timeout) | self.rejoining.held_out(now)] = LOST
         return state.tolist()
 
     def unavailable(self, now: float) -> frozenset[int]:
@@ -331,11 +383,17 @@ class SurfaceManager:
         commanded = self.solution.rms if self.solution is not None else model.rms(d)
         slaves = model.layout.slaves_of_masters(bad)
         reasons = [t.reason if s in UNAVAILABLE else "" for t, s in zip(self.tracks, states)]
-        never = np.isnan(self.table.last_heard())
+        last = self.table.last_heard()
+        waiting = self.rejoining.held_out(now)
         for k, s in enumerate(states):
-            if s == LOST and not reasons[k]:
-                reasons[k] = ("not heard from yet" if never[k]
-                              else f"no pose or status for more than {self.config.status_timeout:g} s")
+            if s != LOST:
+                continue
+            if np.isnan(last[k]):
+                reasons[k] = reasons[k] or "not heard from yet"
+            elif now - last[k] > self.config.status_timeout:
+                reasons[k] = reasons[k] or f"no pose or status for more than {self.config.status_timeout:g} s"
+            elif waiting[k]:  # heard now: its driver's reason is not why it is out
+                reasons[k] = f"back; joins once no other master has come back for {self.config.rejoin_period:g} s"
         return SurfaceState(
             time=now, mode=self.mode, master_states=states, reasons=reasons,
             panel_errors=to_rigid(actual), panel_rms=model.panel_rms(actual), flagged=flagged,
