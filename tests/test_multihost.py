@@ -253,9 +253,10 @@ def test_the_surface_over_hosts_survives_a_cut_and_a_killed_host(network, proces
         final = axes.since(time.monotonic() - 0.5, cut_masters)[-1][2]
         after = axes.since(t_restore, cut_masters)
         # from where they stood to the new target: a replayed command (3.6 mm = 1 800 steps, the
-        # other way) would first have taken them far beyond where they held. The margin (0.2 mm)
-        # leaves room for the manager's re-fit as the masters come back (a first target computed
-        # with them still held, then the final one), not for a replay
+        # other way) would first have taken them far beyond where they held, and so would a re-fit
+        # with some of them back and the others still held (the manager admits them together, see
+        # RejoinGroup). The margin (0.2 mm) is room for the planned path, which ten runs kept within
+        # 0 steps of the envelope
         lo, hi = np.minimum(held, final) - 100, np.maximum(held, final) + 100
         outside = [(round(a - t_restore, 2), cut_masters[m], s[m].tolist(), lo[m].tolist(), hi[m].tolist())
                    for a, _, s in after for m in range(len(cut_masters)) if not ((lo[m] <= s[m]) & (s[m] <= hi[m])).all()]
@@ -263,7 +264,9 @@ def test_the_surface_over_hosts_survives_a_cut_and_a_killed_host(network, proces
                             f"{outside[:4]} of {len(outside)}"
         assert not np.array_equal(held, final)
         assert peak_speed(after) < JUMP_SPEED
-        print(f"restore: back after {probe.first_time(lambda s: s['lost_masters'] == [], wall_restore) - wall_restore:.2f} s")
+        beyond = max(int(np.maximum(np.minimum(held, final) - s, s - np.maximum(held, final)).max()) for _, _, s in after)
+        print(f"restore: back after {probe.first_time(lambda s: s['lost_masters'] == [], wall_restore) - wall_restore:.2f} s, "
+              f"at most {max(beyond, 0)} steps beyond held..final")
 
         # 4. sector-b killed outright: every process of the host, SIGKILL, by pid
         victim = hosts["sector-b"]
