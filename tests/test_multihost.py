@@ -255,8 +255,8 @@ def test_the_surface_over_hosts_survives_a_cut_and_a_killed_host(network, proces
         # from where they stood to the new target: a replayed command (3.6 mm = 1 800 steps, the
         # other way) would first have taken them far beyond where they held, and so would a re-fit
         # with some of them back and the others still held (the manager admits them together, see
-        # RejoinGroup). The margin (0.2 mm) is room for the planned path, which ten runs kept within
-        # 0 steps of the envelope
+        # RejoinGroup). The margin (0.2 mm) is room for the planned path (measured: it went 0 steps beyond
+        # the envelope)
         lo, hi = np.minimum(held, final) - 100, np.maximum(held, final) + 100
         outside = [(round(a - t_restore, 2), cut_masters[m], s[m].tolist(), lo[m].tolist(), hi[m].tolist())
                    for a, _, s in after for m in range(len(cut_masters)) if not ((lo[m] <= s[m]) & (s[m] <= hi[m])).all()]
