@@ -16,7 +16,9 @@ run`: SECTORS sector processes with the pose-command node of their masters and a
 bus, python-can slcan to two simulator processes, the manager in this process, loopback DDS) and
 reports the cycle time per elevation (elevation published -> every master reached), the control
 steps and the late ones (started a period late or longer than a period), step times, planned and
-measured load and frames/s per bus, and the CPU share of every kind of process. In the same run,
+measured load and frames/s per bus, and the CPU share of every kind of process. The processes
+run at `surface run`'s priorities (SIMULATED_REALTIME), or all at normal priority with ':normal'.
+In the same run,
 the previous in-process path (group processes with simulated buses inside them) from
 --old-commit, at 2 Hz, for the ratio.
 """
@@ -188,7 +190,7 @@ class ProcessMeter:
 
 
 def e2e_case(diameter: float, sectors: int, rate: float, elevations, settle_timeout: float,
-             transport: str = "pty", record: bool = False) -> dict:
+             transport: str = "pty", record: bool = False, realtime: bool = True) -> dict:
     import tempfile
 
     from hexapod_ros.deploy.run import RunOptions, run_surface
@@ -201,7 +203,7 @@ def e2e_case(diameter: float, sectors: int, rate: float, elevations, settle_time
             r = run_surface(RunOptions(elevations=tuple(elevations), sectors=sectors, simulators=2,
                                        diameter=diameter, control_rate=rate, settle_timeout=settle_timeout,
                                        transport=transport, record=f"{bag_dir.name}/bag" if record else None,
-                                       log=lambda *a: None))
+                                       realtime=realtime, log=lambda *a: None))
         if record:  # what the recorder kept of the sweep (soak_surface's check, the `mcap` library)
             from soak_surface import _bag_check
 
@@ -213,7 +215,7 @@ def e2e_case(diameter: float, sectors: int, rate: float, elevations, settle_time
     return {
         "path": f"real stack (sector processes, python-can slcan over {'TCP' if transport == 'tcp' else 'a pty'}, "
                 "simulator processes)",
-        "transport": transport, "recorded": record, "bag": bag_check,
+        "transport": transport, "recorded": record, "bag": bag_check, "realtime_priorities": r["realtime"],
         "diameter_m": diameter, "masters": r["masters"], "sectors": sectors, "buses": len(r["buses"]),
         "simulators": r["simulators"], "control_rate_hz": rate, "control_period_s": 1.0 / rate,
         "startup_s": r["startup_s"], "cycle_s": [row["cycle_s"] for row in r["rows"]],
@@ -279,10 +281,10 @@ def e2e(cases, elevations, settle_timeout, old_commit: str | None) -> dict:
     os.environ.setdefault("ROS_DOMAIN_ID", str(10 + os.getpid() % 90))
     out = []
     for case in cases or ["30:2:2", "30:2:5", "30:2:10"]:
-        d, sectors, rate, *how = case.split(":")  # D:SECTORS:RATE[:pty|tcp[:record]]
+        d, sectors, rate, *how = case.split(":")  # D:SECTORS:RATE[:pty|tcp[:record][:normal]]
         transport = how[0] if how else "pty"
         out.append(e2e_case(float(d), int(sectors), float(rate), elevations, settle_timeout, transport,
-                            record="record" in how[1:]))
+                            record="record" in how[1:], realtime="normal" not in how[1:]))
     result = {"benchmark": "surface_end_to_end", "python": platform.python_version(), "cpus": os.cpu_count(),
               "elevations_deg": elevations, "cases": out}
     if old_commit:
@@ -300,9 +302,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--diameters", type=float, nargs="+", default=[30.0, 60.0, 90.0, 110.0])
     parser.add_argument("--repeats", type=int, default=20)
-    parser.add_argument("--e2e", nargs="*", default=None, metavar="D:SECTORS:RATE[:pty|tcp[:record]]",
+    parser.add_argument("--e2e", nargs="*", default=None, metavar="D:SECTORS:RATE[:pty|tcp[:record][:normal]]",
                         help="end-to-end cases: diameter, sector processes, control rate, the simulated buses' "
-                             "transport (default pty) and whether the recorder runs too")
+                             "transport (default pty), whether the recorder runs too, and 'normal' for every "
+                             "process at normal priority (default: `surface run`'s SCHED_FIFO priorities)")
     parser.add_argument("--old-commit", default="2543883", metavar="SHA",
                         help="with --e2e: also run the previous in-process path from this commit, for the ratio "
                              "('' = skip)")

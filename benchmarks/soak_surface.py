@@ -166,6 +166,8 @@ def main() -> int:
     parser.add_argument("--fault-every", type=float, default=180.0, help="[s] between injected faults")
     parser.add_argument("--settle-timeout", type=float, default=60.0)
     parser.add_argument("--no-record", dest="record", action="store_false")
+    parser.add_argument("--no-realtime", dest="realtime", action="store_false",
+                        help="every process at normal priority (default: `surface run`'s SCHED_FIFO priorities)")
     parser.add_argument("--transport", choices=SIM_TRANSPORTS, default="pty", help="the simulated buses (default pty)")
     parser.add_argument("--split", type=float, default=300.0, metavar="S",
                         help="[s] the recorder starts a new file this often (record -d; 0 = one file: its MCAP "
@@ -190,7 +192,8 @@ def main() -> int:
     workdir = Path(work.name)
     keep_large_blocks_mapped()  # this process is the manager's, as in `surface run`
     release_free_memory_every()
-    deployment, deployment_file = write_simulated(workdir, model.n_masters, args.control_rate, args.transport)
+    deployment, deployment_file = write_simulated(workdir, model.n_masters, args.control_rate, args.transport,
+                                                  realtime=args.realtime)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     bag = workdir / "bag"
     meter = MemoryMeter()
@@ -198,11 +201,13 @@ def main() -> int:
     recorder = session = None
     result: dict = {"benchmark": "surface_soak", "minutes": args.minutes, "control_rate_hz": args.control_rate,
                     "bag_split_s": args.split if args.record else None, "transport": args.transport,
+                    "realtime_priorities": vars(deployment.realtime),
                     "masters": model.n_masters, "buses": len(deployment.buses), "cycles": [], "faults": [],
                     "late_steps_when": []}
     try:
         if args.record:
-            recorder = start_recorder(str(bag), RECORD_ALL, env, split_s=args.split, stdout=sys.stderr)
+            recorder = start_recorder(str(bag), RECORD_ALL, env, split_s=args.split,
+                                      priority=deployment.realtime.recorder, stdout=sys.stderr)
         host.start()
         session = SweepSession(model, str(write_surface_yaml(workdir, cfg)), [s.name for s in deployment.sectors],
                                [b.name for b in deployment.buses], check=host.check, log=log)

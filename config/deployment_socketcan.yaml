@@ -10,6 +10,10 @@ deployment:
   max_bus_load: 0.5           # planned worst case per bus (every master streaming at once)
   namespace: /surface
   driver_config: ''           # '' = the packaged config/driver.yaml (timeouts, speed limit)
+  # SCHED_FIFO priorities (0: normal scheduling). The sectors command the steppers: 50, as
+  # ros2_control's controller manager; the recorder below them. A user needs an rtprio limit
+  # (/etc/security/limits.conf: `@realtime - rtprio 99`), else each process warns and runs normally.
+  realtime: {sector: 50, simulator: 0, recorder: 40}
   sectors:
   - {name: sector0, host: sector-a}
   - {name: sector1, host: sector-b}

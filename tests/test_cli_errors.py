@@ -133,6 +133,13 @@ def test_demo_refuses_options_of_the_other_mode():
     assert_one_line_error(err, "demo", "--no-record and --record-dir are for the surface run")
 
 
+def test_surface_run_refuses_no_realtime_with_a_deployment_file():
+    # the file's realtime: section says its priorities; the option must not be silently dropped
+    rc, out, err = run("surface", "run", "--deployment", "config/deployment_socketcan.yaml", "--no-realtime")
+    assert rc == 2 and out == "" and "Traceback" not in err and err.count("\n") == 1
+    assert err.startswith("surface run: --no-realtime is for the simulated deployment"), err
+
+
 # --- analyze: arguments checked before minutes of computing ----------------------------------
 
 def test_analyze_out_under_a_regular_file_is_one_line(tmp_path):

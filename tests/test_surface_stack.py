@@ -7,6 +7,8 @@ with the generated DBC (cantools)."""
 from __future__ import annotations
 
 import json
+import os
+import resource
 import threading
 
 import numpy as np
@@ -22,7 +24,7 @@ N_MASTERS = 12  # the 9 m layout
 class Surface:
     """The stack (HostProcesses) and a probe node: pose_cmd out, status and driver_status in."""
 
-    def __init__(self, tmp_path, context, transport: str = "pty"):
+    def __init__(self, tmp_path, context, transport: str = "pty", realtime=None):
         import rclpy
         from diagnostic_msgs.msg import DiagnosticStatus
         from geometry_msgs.msg import PoseStamped
@@ -35,7 +37,7 @@ class Surface:
 
         port = free_port_block(2) if transport == "tcp" else 0
         self.deployment = simulated(N_MASTERS, tmp_path / "links", control_rate=10.0, sectors=2, simulators=2,
-                                    buses=2, transport=transport, tcp_port=port)
+                                    buses=2, transport=transport, tcp_port=port, realtime=realtime)
         assert [len(b.masters) for b in self.deployment.buses] == [6, 6]
         self.host = HostProcesses(self.deployment, env=ros_env(), tcp=True)
         self.host.log_dir = tmp_path / "logs"  # each sector's log, kept with the test's tmp_path
@@ -111,7 +113,8 @@ class Surface:
 
 @pytest.fixture
 def surface(tmp_path, rclpy_context):
-    s = Surface(tmp_path, rclpy_context)
+    from hexapod_ros.surface.deployment import SIMULATED_REALTIME
+    s = Surface(tmp_path, rclpy_context, realtime=SIMULATED_REALTIME)  # as `surface run` starts it
     try:
         yield s
     finally:
@@ -145,9 +148,28 @@ def offset_of(k) -> np.ndarray:
     return np.array([0.0005 * (k % 4), -0.0003 * (k % 3), 0.0002 * k])
 
 
+def _policy(pid: int) -> tuple[int, int]:
+    return os.sched_getscheduler(pid), os.sched_getparam(pid).sched_priority
+
+
+def _every_thread_is(pid: int, policy: tuple[int, int]) -> bool:
+    tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    return len(tids) > 1 and all(_policy(t) == policy for t in tids)
+
+
 def test_a_reduced_surface_on_its_real_stack(surface):
     s = surface
     assert s.until(lambda: all(s.state(k) == "idle" for k in range(N_MASTERS)), 120), s.status
+    # as `surface run` starts them: every thread of the sectors and the simulators under SCHED_FIFO
+    # at the deployment's priorities (root here; elsewhere a warning and normal scheduling)
+    realtime = s.deployment.realtime
+    # (a user who may not: tests/test_scheduling.py covers the refusal)
+    if os.geteuid() == 0 or resource.getrlimit(resource.RLIMIT_RTPRIO)[0] >= realtime.sector:
+        for proc in s.host.sectors.values():
+            assert _every_thread_is(proc.pid, (os.SCHED_FIFO, realtime.sector))
+        for sim in s.host.simulators.values():
+            assert _every_thread_is(sim.pid, (os.SCHED_FIFO, realtime.simulator))
+    assert _policy(os.getpid())[0] == os.SCHED_OTHER  # and nothing else
     # every frame on bus 0, read as a second host on its simulator's TCP endpoint
     frames, stop = [], threading.Event()
     listener = threading.Thread(target=_listen, args=(s.host.tcp_channel("can0"), frames, stop), daemon=True)

@@ -7,6 +7,8 @@ from __future__ import annotations
 import argparse
 import math
 
+from hexapod_ros.scheduling import add_realtime_argument
+
 __all__ = ["add_play_arguments", "add_record_arguments", "check_play_arguments", "check_record_arguments"]
 
 
@@ -52,6 +54,7 @@ def add_record_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--compression", choices=("zstd", "lz4", "none"), help="chunk compression")
     parser.add_argument("--include-hidden-topics", action="store_true", help="also record hidden topics (/_...)")
     parser.add_argument("--config", help="recorder YAML (default: the shipped config/recorder.yaml)")
+    add_realtime_argument(parser)
 
 
 def check_record_arguments(args: argparse.Namespace) -> None:

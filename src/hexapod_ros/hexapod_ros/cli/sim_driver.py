@@ -10,6 +10,8 @@ import signal
 import sys
 from pathlib import Path
 
+from hexapod_ros.scheduling import add_realtime_argument, use_fifo
+
 
 def parse_hexapod_ids(text: str) -> list[int]:
     """'1', '1,3,5' or '1-8,12' -> sorted distinct ids."""
@@ -96,6 +98,7 @@ def register(subparsers) -> None:
     p.add_argument("--fault", action="append", default=[], metavar="'KIND key=value ...'",
                    help="inject a fault at start (same syntax as the control channel's 'fault' command)")
     p.add_argument("--log-level", default="WARNING")
+    add_realtime_argument(p)
     p.set_defaults(func=run_sim_driver)
 
     c = subparsers.add_parser("sim-driver-ctl", help="send one fault-injection/control line to a running sim-driver")
@@ -111,6 +114,10 @@ def _write_atomically(path: Path, text: str) -> None:
 
 
 def run_sim_driver(args) -> int:
+    # first: the threads of either simulator inherit it (hexapod_ros.scheduling)
+    refused = use_fifo(args.realtime_priority)
+    if refused:
+        print(f"sim-driver: warning: {refused}", file=sys.stderr)
     if args.protocol == "cia402":  # CANopen CiA 402 drives: their own simulator (sim/cia402)
         from hexapod_ros.sim.cia402.main import main_from_args
         return main_from_args(args)

@@ -196,6 +196,9 @@ def register_run(sub) -> None:
                        help="bag directory to record to (default: bags/surface_<YYYYmmdd_HHMMSS>/ under the "
                             "current directory; recorded by a `hexapod-ros record` child process)")
     where.add_argument("--no-record", action="store_true", help="do not record an MCAP bag")
+    run.add_argument("--no-realtime", action="store_true",
+                     help="the simulated deployment's sectors, simulators and recorder at normal priority (default: "
+                          "SCHED_FIFO 50, 45 and 40, where the system allows it; a deployment file says its own)")
     run.add_argument("--record-aggregate", action="store_true",
                      help="record only the inputs and aggregate outputs (not every master's topics)")
     run.add_argument("--hold", type=float, default=0.0, metavar="S",
@@ -310,12 +313,16 @@ def run_run(args) -> int:
     if math.isnan(args.hold) or args.hold < 0:
         print(f"surface run: --hold {args.hold} must be >= 0 s", file=sys.stderr)
         return 2
+    if args.no_realtime and args.deployment is not None:
+        print("surface run: --no-realtime is for the simulated deployment; a deployment file says its priorities "
+              "in its realtime: section", file=sys.stderr)
+        return 2
     record = None if args.no_record else (args.record or str(default_bag_directory("surface")))
     log = (lambda *a: None) if args.json else print  # the recorder itself says where it records
     options = RunOptions(elevations=tuple(args.elevations), sectors=args.sectors, simulators=args.simulators,
                          diameter=args.diameter, control_rate=args.control_rate, max_bus_load=args.max_bus_load,
                          deployment=args.deployment, transport=args.transport, record=record, log=log,
-                         hold=args.hold,
+                         hold=args.hold, realtime=not args.no_realtime,
                          settle_timeout=args.settle_timeout,
                          record_regex=RECORD_AGGREGATE if args.record_aggregate else RECORD_ALL)
     try:

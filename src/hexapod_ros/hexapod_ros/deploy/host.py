@@ -20,14 +20,17 @@ from hexapod_ros.sim.process import SimDriverProcess
 from hexapod_ros.surface.deployment import MANAGER, RECORDER, Deployment, tcp_port_of
 
 
-def start_recorder(bag: str, regex: str, env: dict | None = None, split_s: float = 0.0, **kwargs):
-    """The surface's recorder (`hexapod-ros record`), a child at this process's priority (run
-    below the sectors, at nice 10, it lost messages at 10 Hz: docs/surface.md, "Benchmarks"):
-    every topic matching `regex` to the bag directory `bag`, a new file every `split_s` s (0 =
-    one file)."""
+def start_recorder(bag: str, regex: str, env: dict | None = None, split_s: float = 0.0, priority: int = 0,
+                   **kwargs):
+    """The surface's recorder (`hexapod-ros record`), a child at this process's niceness (run
+    below the sectors, at nice 10, it lost messages at 10 Hz: docs/surface.md, "Benchmarks") or
+    under SCHED_FIFO at `priority` (the deployment's realtime.recorder): every topic matching
+    `regex` to the bag directory `bag`, a new file every `split_s` s (0 = one file)."""
     args = [sys.executable, "-m", "hexapod_ros.cli.main", "record", "-o", bag, "-e", regex]
     if split_s:
         args += ["-d", f"{split_s:g}"]
+    if priority:
+        args += ["--realtime-priority", str(priority)]
     return start_child(args, env=env, **kwargs)
 
 
@@ -77,7 +80,8 @@ class HostProcesses:
             if not on_host(sim.host, self.host) or (self.simulators_only and sim.name not in self.simulators_only):
                 continue
             ids = [",".join(str(i) for i in buses[name].ids()) for name in sim.buses]
-            extra = ("--status-rate", f"{d.control_rate:g}") + self.extra_sim_args
+            extra = ("--status-rate", f"{d.control_rate:g}", "--realtime-priority", str(d.realtime.simulator)) \
+                + self.extra_sim_args
             if self.hexapod_config:
                 extra += ("--hexapod-config", self.hexapod_config)
             process = SimDriverProcess(buses=ids, extra=extra, env=self.env, startup_timeout=timeout,
@@ -178,6 +182,7 @@ class HostProcesses:
             self.record = str(record or default_bag_directory("surface"))
             log = self._role_log(RECORDER)
             self.roles[RECORDER] = start_recorder(self.record, record_regex or RECORD_ALL, self.env,
+                                                  priority=self.deployment.realtime.recorder,
                                                   stdout=sys.stderr, stderr=log)
 
     def _role_log(self, name: str):

@@ -23,7 +23,7 @@ from hexapod_ros.config_loading import default_config_path
 from hexapod_ros.deploy.host import HostProcesses, start_recorder
 from hexapod_ros.memory import freeze_startup_objects, keep_large_blocks_mapped, release_free_memory_every
 from hexapod_ros.sim.process import free_port_block
-from hexapod_ros.surface.deployment import RECORDER, Deployment, planned_bus_count, simulated
+from hexapod_ros.surface.deployment import RECORDER, SIMULATED_REALTIME, Deployment, planned_bus_count, simulated
 
 DEFAULT_ELEVATIONS = (15.0, 30.0, 45.0, 60.0, 75.0, 90.0)
 
@@ -47,6 +47,7 @@ class RunOptions:
     settle_timeout: float = 120.0
     startup_timeout: float = 120.0
     hold: float = 0.0  # [s] to keep running after the sweep (for a console); inf = until stopped
+    realtime: bool = True  # the simulated deployment's processes under SCHED_FIFO (SIMULATED_REALTIME)
     log: object = field(default=print)
 
 
@@ -61,14 +62,16 @@ def write_surface_yaml(directory: Path, model_cfg) -> Path:
 
 
 def write_simulated(workdir: Path, n_masters: int, control_rate: float, transport: str = "pty", sectors: int = 2,
-                    simulators: int = 2, max_bus_load: float = 0.5) -> tuple[Deployment, Path]:
+                    simulators: int = 2, max_bus_load: float = 0.5,
+                    realtime: bool = True) -> tuple[Deployment, Path]:
     """The simulated deployment of `n_masters` (surface.deployment.simulated; over TCP on a block
-    of ports free now), written to `workdir`/deployment.yaml: the deployment and its file."""
+    of ports free now; with `realtime`, its processes at SIMULATED_REALTIME's priorities),
+    written to `workdir`/deployment.yaml: the deployment and its file."""
     port = 0
     if transport == "tcp":
         port = free_port_block(planned_bus_count(n_masters, control_rate, max_bus_load))
     deployment = simulated(n_masters, workdir / "links", control_rate, sectors, simulators, max_bus_load,
-                           transport=transport, tcp_port=port)
+                           transport=transport, tcp_port=port, realtime=SIMULATED_REALTIME if realtime else None)
     path = workdir / "deployment.yaml"
     path.write_text(deployment.to_yaml())
     return deployment, path
@@ -181,7 +184,7 @@ def run_surface(o: RunOptions, stop_flag=None) -> dict:
         deployment_file = Path(o.deployment)
     else:
         deployment, deployment_file = write_simulated(workdir, model.n_masters, o.control_rate, o.transport,
-                                                      o.sectors, o.simulators, o.max_bus_load)
+                                                      o.sectors, o.simulators, o.max_bus_load, o.realtime)
     deployment.check_covers(model.n_masters)
     surface_yaml = write_surface_yaml(workdir, cfg)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -193,14 +196,14 @@ def run_surface(o: RunOptions, stop_flag=None) -> dict:
                            "buses": [b.name for b in deployment.buses_of(s.name)]} for s in deployment.sectors],
               "buses": [{"name": b.name, "masters": len(b.masters), "sector": b.sector,
                          "channel": b.transport.channel} for b in deployment.buses],
-              "simulators": len(deployment.simulators)}
+              "simulators": len(deployment.simulators), "realtime": vars(deployment.realtime)}
     recorder = None
     host = HostProcesses(deployment, None, deployment_file, env=env)
     session = None
     try:
         if o.record:
             # its stdout (recording to / closed ...) to our stderr: --json keeps stdout to itself
-            recorder = start_recorder(o.record, regex, env, stdout=sys.stderr)
+            recorder = start_recorder(o.record, regex, env, priority=deployment.realtime.recorder, stdout=sys.stderr)
         t_start = time.monotonic()
         host.start()
         if stop_flag is not None and stop_flag.is_set():

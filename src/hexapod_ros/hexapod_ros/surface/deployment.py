@@ -21,6 +21,7 @@ buses):
         - {name: control, address: 10.77.0.1, roles: [manager, recorder]}
       diameter: 0.0                 # [m] layout diameter the buses are planned for (0 = configured)
       surface_config: ""            # the manager's surface YAML ('' = packaged default)
+      realtime: {sector: 50, simulator: 45, recorder: 40}  # SCHED_FIFO priorities (0: normal)
 
 `hexapod-ros surface host --deployment FILE --host NAME` starts on one host what the file puts
 there: the simulators and sectors whose `host` is NAME, and the surface manager and the recorder
@@ -46,6 +47,7 @@ from hexapod_ros.driver.config import PROTOCOLS, DriverConfig, HexapodEntry
 from hexapod_ros.driver.transport import TransportConfig
 from hexapod_ros.protocol.busload import DEFAULT_BITRATE, DEFAULT_DATA_BITRATE, bus_load, update_time
 from hexapod_ros.protocol.ids import MAX_HEXAPOD_ID
+from hexapod_ros.scheduling import valid_priority
 
 HEARTBEAT_RATE = 5.0  # [Hz] of the simulated controllers and the load plan
 
@@ -109,6 +111,30 @@ class SimulatorSpec:
     control: str = ""
 
 
+@dataclass(frozen=True)
+class RealtimeSpec:
+    """The SCHED_FIFO priority each kind of process of the surface asks for (1-99; 0: normal
+    scheduling), as hexapod_ros.scheduling sets it. The order is what must not wait: the
+    sectors (control steps), the simulators (they stand in for controllers with processors of
+    their own), the recorder (every message kept); the manager runs at normal priority."""
+
+    sector: int = 0
+    simulator: int = 0
+    recorder: int = 0
+
+    def validate(self) -> None:
+        for name in ("sector", "simulator", "recorder"):
+            value = getattr(self, name)
+            require(valid_priority(value), f"realtime.{name} must be an integer in 0..99 (0: normal "
+                                           f"scheduling), got {value!r}")
+
+
+#: The priorities `hexapod-ros surface run` gives its simulated deployment (docs/surface.md,
+#: "Late control steps": at 10 Hz on 2 cores, 49 late control steps of 1,260 and 74 joint_states
+#: lost at normal priority, 0 and 0 with these)
+SIMULATED_REALTIME = RealtimeSpec(sector=50, simulator=45, recorder=40)
+
+
 #: What a host can run besides its simulators and sectors.
 MANAGER, RECORDER = "manager", "recorder"
 HOST_ROLES = (MANAGER, RECORDER)
@@ -143,10 +169,12 @@ class Deployment:
     max_bus_load: float = 0.5  # planned worst-case utilisation every bus must stay at or under
     diameter: float = 0.0  # [m] the layout the buses carry (0 = the surface configuration's)
     surface_config: str = ""  # the manager's surface YAML ('' = packaged default)
+    realtime: RealtimeSpec = field(default_factory=RealtimeSpec)
 
     def validate(self) -> None:
         require(0.5 <= self.control_rate <= 200.0, f"control_rate must be in [0.5, 200] Hz, got {self.control_rate}")
         require(0 < self.max_bus_load <= 1, f"max_bus_load must be in (0, 1], got {self.max_bus_load}")
+        self.realtime.validate()
         for b in self.buses:
             load = b.planned_load(self.control_rate)
             require(load <= self.max_bus_load + 1e-9,
@@ -192,7 +220,7 @@ class Deployment:
                     "transport": vars(b.transport), "masters": list(b.masters), "hexapod_ids": list(b.hexapod_ids)}
         data = {"control_rate": self.control_rate, "max_bus_load": self.max_bus_load, "namespace": self.namespace,
                 "driver_config": self.driver_config, "diameter": self.diameter,
-                "surface_config": self.surface_config,
+                "surface_config": self.surface_config, "realtime": vars(self.realtime),
                 "sectors": [vars(s) for s in self.sectors], "buses": [bus(b) for b in self.buses],
                 "simulators": [{"name": s.name, "host": s.host, "buses": list(s.buses), "control": s.control}
                                for s in self.simulators],
@@ -298,11 +326,12 @@ SIM_TRANSPORTS = ("pty", "tcp")
 
 def simulated(n_masters: int, link_dir: Path, control_rate: float = 10.0, sectors: int = 2, simulators: int = 2,
               max_bus_load: float = 0.5, driver_config: str = "", buses: int | None = None,
-              transport: str = "pty", tcp_port: int = 0) -> Deployment:
+              transport: str = "pty", tcp_port: int = 0, realtime: RealtimeSpec | None = None) -> Deployment:
     """The simulated deployment (see the module text): buses of at most `hexapods_per_bus`
     masters (at least `buses` of them), balanced; contiguous buses per sector and per simulator,
     bus j of simulator s on the link `link_dir/sim<s>/bus<j>`, or with `transport="tcp"` bus k on
-    socket://127.0.0.1:`tcp_port`+k (ports the caller found free: `free_port_block`)."""
+    socket://127.0.0.1:`tcp_port`+k (ports the caller found free: `free_port_block`); every
+    process at normal priority unless `realtime` says otherwise."""
     require(transport in SIM_TRANSPORTS, f"transport must be one of {list(SIM_TRANSPORTS)}, got {transport!r}")
     require(transport != "tcp" or 0 < tcp_port, "a TCP deployment needs its first port (tcp_port > 0)")
     n_buses = planned_bus_count(n_masters, control_rate, max_bus_load, buses)
@@ -329,6 +358,7 @@ def simulated(n_masters: int, link_dir: Path, control_rate: float = 10.0, sector
                                control=str(link_dir / f"sim{s}" / "control.sock") if transport == "tcp" else "")
                  for s, names in enumerate(sim_buses) if names)
     deployment = Deployment(control_rate=control_rate, sectors=sector_specs, buses=tuple(buses), simulators=sims,
-                            driver_config=driver_config, max_bus_load=max_bus_load)
+                            driver_config=driver_config, max_bus_load=max_bus_load,
+                            realtime=realtime or RealtimeSpec())
     deployment.validate()
     return deployment
