@@ -78,10 +78,3 @@ def use_fifo(priority: int) -> str | None:
         except ProcessLookupError:  # a thread that ended meanwhile
             pass
     return None
-
-
-def current() -> tuple[str, int]:
-    """This thread's policy name and priority (for logs and tests)."""
-    policy = os.sched_getscheduler(0)
-    names = {os.SCHED_OTHER: "SCHED_OTHER", os.SCHED_FIFO: "SCHED_FIFO", os.SCHED_RR: "SCHED_RR"}
-    return names.get(policy, str(policy)), os.sched_getparam(0).sched_priority

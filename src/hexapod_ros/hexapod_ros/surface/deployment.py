@@ -47,7 +47,7 @@ from hexapod_ros.driver.config import PROTOCOLS, DriverConfig, HexapodEntry
 from hexapod_ros.driver.transport import TransportConfig
 from hexapod_ros.protocol.busload import DEFAULT_BITRATE, DEFAULT_DATA_BITRATE, bus_load, update_time
 from hexapod_ros.protocol.ids import MAX_HEXAPOD_ID
-from hexapod_ros.scheduling import valid_priority
+from hexapod_ros.scheduling import DEFAULT_PRIORITY, valid_priority
 
 HEARTBEAT_RATE = 5.0  # [Hz] of the simulated controllers and the load plan
 
@@ -132,7 +132,7 @@ class RealtimeSpec:
 #: The priorities `hexapod-ros surface run` gives its simulated deployment (docs/surface.md,
 #: "Late control steps": at 10 Hz on 2 cores, 49 late control steps of 1,260 and 74 joint_states
 #: lost at normal priority, 0 and 0 with these)
-SIMULATED_REALTIME = RealtimeSpec(sector=50, simulator=45, recorder=40)
+SIMULATED_REALTIME = RealtimeSpec(sector=DEFAULT_PRIORITY, simulator=DEFAULT_PRIORITY - 5, recorder=DEFAULT_PRIORITY - 10)
 
 
 #: What a host can run besides its simulators and sectors.
