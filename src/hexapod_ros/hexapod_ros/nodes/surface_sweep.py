@@ -21,7 +21,7 @@ from hexapod_msgs_py.qos import COMMAND_QOS, STATUS_QOS
 from hexapod_ros.nodes.spinning import make_executor, stop_nodes
 from hexapod_ros.nodes.surface_manager_node import SurfaceManagerNode
 from hexapod_ros.nodes.surface_markers_node import SurfaceMarkersNode
-from hexapod_ros.surface.manager import FAULTED, REACHED
+from hexapod_ros.surface.manager import FAULTED, LOST, REACHED
 
 #: Everything of the surface (every master's topics too) and /diagnostics.
 RECORD_ALL = r"^/surface/|^/diagnostics$"
@@ -150,17 +150,20 @@ class SweepSession:
                    for k, s in enumerate(self.core.states(time.monotonic())))
 
     def wait_for_masters(self, timeout: float) -> float:
-        """Until every master has reported and subscribes the manager's commands (RuntimeError
-        naming the missing ones); the time taken."""
+        """Until the manager counts every master part of the surface (reported, and admitted
+        with the others that came up: SurfaceManager's rejoin group) and every master subscribes
+        the manager's commands (RuntimeError naming the missing ones); the time taken. A sweep
+        that started while some were still waiting to join would have its first elevation
+        fitted with them held at home, and uncommanded masters at rest count as reached."""
         t0 = time.monotonic()
 
         def missing() -> list[int]:
-            silent = {k for k, t in enumerate(self.core.tracks) if t.status_time is None}
-            return sorted(silent.union(self.manager.unmatched_masters()))
+            lost = {k for k, s in enumerate(self.core.states(time.monotonic())) if s == LOST}
+            return sorted(lost.union(self.manager.unmatched_masters()))
 
         if not self.spin_until(lambda: not missing(), timeout):
             gone = missing()
-            raise RuntimeError(f"masters {gone[:10]}{'...' if len(gone) > 10 else ''} never reported or never "
+            raise RuntimeError(f"masters {gone[:10]}{'...' if len(gone) > 10 else ''} never joined the surface or never "
                                f"subscribed their commands within {timeout:g} s")
         return time.monotonic() - t0
 
