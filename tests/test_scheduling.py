@@ -25,8 +25,14 @@ why = use_fifo(7)
 seen = []
 t = threading.Thread(target=lambda: seen.append(policy()))
 t.start(); t.join()
+def alive_policy(tid):  # a joined thread can stay listed in /proc a moment after it ended
+    try:
+        return policy(tid)
+    except ProcessLookupError:
+        return None
+policies = [alive_policy(int(t)) for t in os.listdir("/proc/self/task")]
 print(why or "ok", seen[0] == (os.SCHED_FIFO, 7),
-      all(policy(int(t)) == (os.SCHED_FIFO, 7) for t in os.listdir("/proc/self/task")))
+      len([p for p in policies if p is not None]) >= 2 and all(p in (None, (os.SCHED_FIFO, 7)) for p in policies))
 """
 
 
