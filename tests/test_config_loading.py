@@ -10,10 +10,17 @@ from hexapod_ros.config_loading import ConfigError, load_section
 from hexapod_ros.kinematics.geometry import HexapodConfig
 
 
-def write(tmp_path, text):
-    path = tmp_path / "hexapod.yaml"
+def write(tmp_path, text, name="hexapod.yaml"):
+    path = tmp_path / name
     path.write_text(text)
     return path
+
+
+def refusal(load, path) -> str:
+    """The ConfigError's text of `load(path)`, which must refuse the file."""
+    with pytest.raises(ConfigError) as err:
+        load(path)
+    return str(err.value)
 
 
 def test_packaged_default_is_mechanism_md():
@@ -34,9 +41,8 @@ def test_packaged_default_is_mechanism_md():
 ])
 def test_errors_name_the_file_and_key(tmp_path, text, needle):
     path = write(tmp_path, text)
-    with pytest.raises(ConfigError) as err:
-        HexapodConfig.from_yaml(path)
-    assert needle in str(err.value) and str(path) in str(err.value)
+    error = refusal(HexapodConfig.from_yaml, path)
+    assert needle in error and str(path) in error
 
 
 @pytest.mark.parametrize("text, needle", [
@@ -45,11 +51,9 @@ def test_errors_name_the_file_and_key(tmp_path, text, needle):
 ])
 def test_surface_manager_settings_are_checked(tmp_path, text, needle):
     from hexapod_ros.surface.config import SurfaceConfig
-    path = tmp_path / "surface.yaml"
-    path.write_text(text)
-    with pytest.raises(ConfigError) as err:
-        SurfaceConfig.from_yaml(path)
-    assert needle in str(err.value) and str(path) in str(err.value)
+    path = write(tmp_path, text, "surface.yaml")
+    error = refusal(SurfaceConfig.from_yaml, path)
+    assert needle in error and str(path) in error
     assert SurfaceConfig.from_yaml().manager.rejoin_period == 1.0  # the packaged file's
 
 
@@ -90,11 +94,9 @@ def test_fixed_length_tuples_and_nested_sections_convert_by_position():
 def test_driver_config_refuses_a_misspelled_or_missing_section(tmp_path, text, needle):
     from hexapod_ros.driver.config import DriverConfig
 
-    path = tmp_path / "driver.yaml"
-    path.write_text(text)
-    with pytest.raises(ConfigError) as err:
-        DriverConfig.from_yaml(path)
-    assert needle in str(err.value) and str(path) in str(err.value)
+    path = write(tmp_path, text, "driver.yaml")
+    error = refusal(DriverConfig.from_yaml, path)
+    assert needle in error and str(path) in error
 
 
 def test_a_hexapod_yaml_given_as_driver_or_recorder_config_is_refused(tmp_path):

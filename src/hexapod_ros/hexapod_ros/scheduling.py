@@ -24,10 +24,13 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 
 #: ros2_control's default `thread_priority`
 DEFAULT_PRIORITY = 50
 PRIORITIES = range(0, 100)
+#: what every refusal of a priority value says it must be
+PRIORITY_RULE = "an integer in 0..99 (0: normal scheduling)"
 
 
 def valid_priority(priority) -> bool:
@@ -42,7 +45,7 @@ def priority_argument(text: str) -> int:
     except ValueError:
         value = None
     if not valid_priority(value):
-        raise argparse.ArgumentTypeError(f"{text!r} is not a priority: an integer in 0..99 (0: normal scheduling)")
+        raise argparse.ArgumentTypeError(f"{text!r} is not a priority: {PRIORITY_RULE}")
     return value
 
 
@@ -57,7 +60,7 @@ def use_fifo(priority: int) -> str | None:
     started from now on) under SCHED_FIFO at `priority` (1-99; 0 does nothing). None when done,
     else why not (the process is as it was)."""
     if not valid_priority(priority):
-        raise ValueError(f"a real-time priority is an integer in 0..99, got {priority!r}")
+        raise ValueError(f"a real-time priority is {PRIORITY_RULE}, got {priority!r}")
     if priority == 0:
         return None
     if not hasattr(os, "sched_setscheduler"):
@@ -78,3 +81,11 @@ def use_fifo(priority: int) -> str | None:
         except ProcessLookupError:  # a thread that ended meanwhile
             pass
     return None
+
+
+def ask_for_fifo(priority: int, prog: str) -> None:
+    """`use_fifo` for a process's main, before rclpy starts: a refusal is one warning line on
+    stderr, prefixed with `prog`, and the process carries on at normal priority."""
+    refused = use_fifo(priority)
+    if refused:
+        print(f"{prog}: warning: {refused}", file=sys.stderr)

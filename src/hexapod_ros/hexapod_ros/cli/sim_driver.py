@@ -10,7 +10,7 @@ import signal
 import sys
 from pathlib import Path
 
-from hexapod_ros.scheduling import add_realtime_argument, use_fifo
+from hexapod_ros.scheduling import add_realtime_argument, ask_for_fifo
 
 
 def parse_hexapod_ids(text: str) -> list[int]:
@@ -115,9 +115,7 @@ def _write_atomically(path: Path, text: str) -> None:
 
 def run_sim_driver(args) -> int:
     # first: the threads of either simulator inherit it (hexapod_ros.scheduling)
-    refused = use_fifo(args.realtime_priority)
-    if refused:
-        print(f"sim-driver: warning: {refused}", file=sys.stderr)
+    ask_for_fifo(args.realtime_priority, "sim-driver")
     if args.protocol == "cia402":  # CANopen CiA 402 drives: their own simulator (sim/cia402)
         from hexapod_ros.sim.cia402.main import main_from_args
         return main_from_args(args)

@@ -71,7 +71,7 @@ from hexapod_ros.bag.rosbag2_metadata import (
     QosProfile,
 )
 from hexapod_ros.memory import freeze_startup_objects, release_free_memory_every
-from hexapod_ros.scheduling import use_fifo
+from hexapod_ros.scheduling import ask_for_fifo
 
 _INFINITE_NS = 0x7FFFFFFFFFFFFFFF
 #: Depth the recorder asks for (keep last): what the middleware holds for the recording thread
@@ -609,9 +609,7 @@ def run_recorder(args: argparse.Namespace, ros_args: list[str] | None = None) ->
         config = RecorderConfig(**{**config.__dict__, "compression": args.compression})
     output = Path(args.output) if args.output else default_bag_directory("record", config.root)
     # before rclpy starts: its threads and the recording thread inherit it (hexapod_ros.scheduling)
-    refused = use_fifo(args.realtime_priority)
-    if refused:
-        print(f"hexapod-ros record: warning: {refused}", file=sys.stderr)
+    ask_for_fifo(args.realtime_priority, "hexapod-ros record")
     stop = threading.Event()
 
     def request_stop(signum, frame):  # noqa: ARG001 - signal handler signature

@@ -26,7 +26,7 @@ from hexapod_ros.motion.pose_commander import PoseCommandConfig
 from hexapod_ros.nodes.driver_node import DriverNode, autostart
 from hexapod_ros.nodes.pose_command_node import PoseCommandNode
 from hexapod_ros.nodes.spinning import ros_arguments, run_nodes
-from hexapod_ros.scheduling import use_fifo
+from hexapod_ros.scheduling import ask_for_fifo
 from hexapod_ros.surface.deployment import Deployment
 
 STATUS_PERIOD = 0.5  # [s] longest a master of a sector is silent at rest (status and pose each)
@@ -106,9 +106,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     prog = f"surface sector {args.sector}"
     # before rclpy starts: every thread of the process inherits it (hexapod_ros.scheduling)
-    refused = use_fifo(deployment.realtime.sector)
-    if refused:
-        print(f"{prog}: warning: {refused}", file=sys.stderr)
+    ask_for_fifo(deployment.realtime.sector, prog)
     return run_nodes(lambda context: build_sector(deployment, args.sector, context, args.hexapod_config,
                                                   args.pose_command_config, args.stats_period),
                      ["surface_sector", *ros], prog)

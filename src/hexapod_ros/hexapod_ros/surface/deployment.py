@@ -47,7 +47,7 @@ from hexapod_ros.driver.config import PROTOCOLS, DriverConfig, HexapodEntry
 from hexapod_ros.driver.transport import TransportConfig
 from hexapod_ros.protocol.busload import DEFAULT_BITRATE, DEFAULT_DATA_BITRATE, bus_load, update_time
 from hexapod_ros.protocol.ids import MAX_HEXAPOD_ID
-from hexapod_ros.scheduling import DEFAULT_PRIORITY, valid_priority
+from hexapod_ros.scheduling import DEFAULT_PRIORITY, PRIORITY_RULE, valid_priority
 
 HEARTBEAT_RATE = 5.0  # [Hz] of the simulated controllers and the load plan
 
@@ -125,8 +125,7 @@ class RealtimeSpec:
     def validate(self) -> None:
         for name in ("sector", "simulator", "recorder"):
             value = getattr(self, name)
-            require(valid_priority(value), f"realtime.{name} must be an integer in 0..99 (0: normal "
-                                           f"scheduling), got {value!r}")
+            require(valid_priority(value), f"realtime.{name} must be {PRIORITY_RULE}, got {value!r}")
 
 
 #: The priorities `hexapod-ros surface run` gives its simulated deployment (docs/surface.md,

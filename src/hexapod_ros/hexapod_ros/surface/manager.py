@@ -228,7 +228,8 @@ class SurfaceManager:
     # ------------------------------------------------------------------ feedback
     def _heard(self, master: int, now: float) -> None:
         """A pose or status arrives: a master lost until now (or never heard) is back."""
-        last = self.table.last_heard()[master]
+        t = self.table  # this master's entries only: it runs for every message of every master
+        last = np.fmax(t.pose_time[master], t.status_time[master])
         if np.isnan(last) or now - last > self.config.status_timeout:
             self.rejoining.back(master, now)
 
