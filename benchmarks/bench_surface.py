@@ -224,6 +224,7 @@ def e2e_case(diameter: float, sectors: int, rate: float, elevations, settle_time
         "rms_after_um": [row["rms_after"] * 1e6 for row in r["rows"]],
         "control_steps": r["control_steps"], "late_steps": r["late_steps"],
         "step_time_max_s": r["step_time_max_s"], "step_time_p99_max_s": r["step_time_p99_max_s"],
+        "late_step_detail": r["late_step_detail"],
         "per_sector": r["per_sector"], "bus_utilisation_peak": r["bus_utilisation_peak"],
         "bus_planned_worst_case": r["bus_planned_worst_case"],
         "bus_frames_per_second_peak": r["bus_frames_per_second_peak"],

@@ -30,7 +30,7 @@ from pathlib import Path
 from hexapod_ros.child_process import descendants, stop_process
 from hexapod_ros.deploy.host import HostProcesses, start_recorder
 from hexapod_ros.deploy.run import write_simulated, write_surface_yaml
-from hexapod_ros.memory import freeze_startup_objects, keep_large_blocks_mapped, release_free_memory_every
+from hexapod_ros.memory import allocator_usage, freeze_startup_objects, keep_large_blocks_mapped, release_free_memory_every
 from hexapod_ros.surface.deployment import SIM_TRANSPORTS
 
 
@@ -40,6 +40,7 @@ class MemoryMeter:
     def __init__(self, period: float = 10.0) -> None:
         self.period = period
         self.samples: list[tuple[float, dict[int, tuple[str, int]]]] = []
+        self.own: list[tuple[float, dict | None]] = []  # this (the manager's) process: memory.allocator_usage
         self._commands: dict[tuple[int, str], str] = {}  # (pid, command line) -> the one string kept
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self._run, daemon=True)
@@ -66,6 +67,7 @@ class MemoryMeter:
             sample = {pid: (self._commands.setdefault((pid, cmd), cmd), rss)
                       for pid, (cmd, rss) in self._descendants().items()}
             self.samples.append((time.monotonic() - t0, sample))
+            self.own.append((time.monotonic() - t0, allocator_usage()))
             self.stop.wait(self.period)
 
     def summary(self, after: float = 60.0, every: float = 300.0) -> list[dict]:
@@ -87,6 +89,20 @@ class MemoryMeter:
                 rows.append({"pid": pid, "kind": kind, "rss_mb_after_1_min": rss0 / 1024, "rss_mb_end": rss1 / 1024,
                              "growth_percent": 100.0 * (rss1 - rss0) / rss0, f"rss_mb_every_{every:g}_s": series})
         return rows
+
+    def own_summary(self, every: float = 300.0) -> dict:
+        """This process's (the manager's) allocator every `every` s: glibc's memory in use and its
+        free memory held [MB], Python's blocks: which of them a growth of its resident size is."""
+        out: dict = {"t_s": [], "malloc_in_use_mb": [], "malloc_free_held_mb": [], "python_blocks": []}
+        marks = 0.0
+        for t, usage in self.own:
+            if t >= marks and usage is not None:
+                out["t_s"].append(round(t))
+                out["malloc_in_use_mb"].append(round(usage["malloc_in_use"] / 2**20, 1))
+                out["malloc_free_held_mb"].append(round(usage["malloc_free_held"] / 2**20, 1))
+                out["python_blocks"].append(usage["python_blocks"])
+                marks += every
+        return out
 
 
 def _bag_check(bag: Path, start: float, end: float) -> dict:
@@ -270,6 +286,7 @@ def main() -> int:
         meter.stop.set()
         meter.thread.join(timeout=15)
         result["memory"] = meter.summary()
+        result["manager_allocator"] = meter.own_summary(every=60.0)
         result["memory_growth_max_percent"] = max((r["growth_percent"] for r in result["memory"]), default=0.0)
     finally:
         meter.stop.set()

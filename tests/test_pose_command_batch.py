@@ -95,3 +95,23 @@ def test_a_state_that_refuses_every_command_refuses_it_on_arrival(sector):
     h0.commander.recover()  # recovered before the control step: the refused command stays refused
     sector._on_tick()
     assert h0.commander.move is None and h0.commander.state == PoseStatus.IDLE
+
+
+def test_a_late_control_step_is_counted_and_said_where_its_time_went(sector):
+    period = sector.config.control_period
+    sector._on_tick()
+    due = sector._next_tick
+    sector._on_tick()  # on time: right after the last one
+    assert sector.late_ticks == 0
+    while time.monotonic() < due + 2 * period:  # the executor's thread kept away for two periods
+        pass
+    sector._on_tick()
+    assert sector.late_ticks == 1 and sector.ticks == 3
+    stats = sector.stats()
+    assert stats["late_total"] == 1 and len(stats["late_recent"]) == 1
+    late = stats["late_recent"][0]
+    assert late["started_late_s"] >= period and 0 <= late["frames_written_after_s"] <= late["step_s"]
+    assert abs(late["at"] - time.time()) < 60
+    if "on_cpu_s" in late:  # Linux: the kept-away thread spun, so it was on a CPU, not waiting
+        assert 0 <= late["on_cpu_s"] <= late["step_s"] + 0.01 and late["waiting_for_cpu_s"] >= 0
+        assert late["waiting_for_cpu_before_s"] >= 0

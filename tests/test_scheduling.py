@@ -6,13 +6,15 @@ import resource
 import shutil
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 import pytest
 from helpers import REPO_ROOT
 
 from hexapod_ros.config_loading import ConfigError
-from hexapod_ros.scheduling import priority_argument, use_fifo, valid_priority
+from hexapod_ros.scheduling import ThreadTimes, priority_argument, use_fifo, valid_priority
 from hexapod_ros.surface.deployment import SIMULATED_REALTIME, Deployment, simulated
 
 #: runs in a child: FIFO at 7, then a thread started afterwards reports its own policy
@@ -101,3 +103,46 @@ def test_a_deployment_carries_its_priorities_and_refuses_a_wrong_one(tmp_path: P
     path.write_text(d.to_yaml().replace("recorder: 40", "recordr: 40"))
     with pytest.raises(ConfigError, match="unknown key.*recordr"):
         Deployment.from_yaml(path)
+
+
+def _spin_on_cpu(times: ThreadTimes, seconds: float) -> tuple[float, float, float]:
+    """Spin until this thread has had `seconds` of CPU: (wall, on CPU, waiting for a CPU) deltas."""
+    t0, (cpu0, wait0) = time.monotonic(), times.read()
+    while times.read()[0] - cpu0 < seconds:
+        pass
+    cpu1, wait1 = times.read()
+    return time.monotonic() - t0, cpu1 - cpu0, wait1 - wait0
+
+
+@pytest.mark.skipif(not Path("/proc/thread-self/schedstat").exists(), reason="needs Linux /proc/thread-self/schedstat")
+def test_thread_times_count_the_calling_thread_s_cpu_and_its_wait_for_one():
+    times = ThreadTimes()
+    try:
+        # asleep is neither on a CPU nor waiting for one
+        cpu0, wait0 = times.read()
+        done = threading.Event()
+        done.wait(0.05)  # the time to be accounted, not a wait for something
+        cpu1, wait1 = times.read()
+        assert cpu1 - cpu0 < 0.02 and wait1 - wait0 < 0.02
+        # another thread's work is not this thread's: each thread reads its own file
+        other = []
+        worker = threading.Thread(target=lambda: other.append(_spin_on_cpu(times, 0.05)))
+        worker.start()
+        worker.join()
+        assert other[0][1] >= 0.05
+        # a CPU shared with a process that spins: this thread waits for it part of the time
+        affinity = os.sched_getaffinity(0)
+        spinner = subprocess.Popen([sys.executable, "-c", "import signal\nsignal.signal(signal.SIGINT, "
+                                    "signal.SIG_DFL)\nwhile True: pass"])
+        try:
+            os.sched_setaffinity(spinner.pid, {min(affinity)})
+            os.sched_setaffinity(0, {min(affinity)})
+            wall, cpu, wait = _spin_on_cpu(times, 0.3)
+        finally:
+            os.sched_setaffinity(0, affinity)
+            spinner.kill()
+            spinner.wait()
+        assert cpu >= 0.3 and wait > 0.05, (wall, cpu, wait)
+        assert wall >= cpu + 0.8 * wait
+    finally:
+        times.close()

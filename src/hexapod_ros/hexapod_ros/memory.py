@@ -31,6 +31,7 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import gc
+import sys
 import threading
 from functools import lru_cache
 
@@ -71,6 +72,24 @@ def freeze_startup_objects() -> int:
     gc.collect()
     gc.freeze()
     return gc.get_freeze_count()
+
+
+class _Mallinfo2(ctypes.Structure):  # glibc <malloc.h> struct mallinfo2 (glibc >= 2.33)
+    _fields_ = [(name, ctypes.c_size_t) for name in (
+        "arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks", "fordblks", "keepcost")]
+
+
+def allocator_usage() -> dict | None:
+    """What this process's memory is, for a soak that asks why a resident size grew [bytes]:
+    glibc's blocks in use (heap and mmapped), its free memory held in the heaps, and Python's
+    object allocator's blocks (a count). None where glibc has no mallinfo2."""
+    mallinfo2 = getattr(_libc(), "mallinfo2", None)
+    if mallinfo2 is None:
+        return None
+    mallinfo2.restype = _Mallinfo2
+    info = mallinfo2()
+    return {"malloc_in_use": info.uordblks + info.hblkhd, "malloc_free_held": info.fordblks,
+            "malloc_heap": info.arena, "python_blocks": sys.getallocatedblocks()}
 
 
 def release_free_memory() -> bool:

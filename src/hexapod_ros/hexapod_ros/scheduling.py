@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import threading
 
 #: ros2_control's default `thread_priority`
 DEFAULT_PRIORITY = 50
@@ -89,3 +90,36 @@ def ask_for_fifo(priority: int, prog: str) -> None:
     refused = use_fifo(priority)
     if refused:
         print(f"{prog}: warning: {refused}", file=sys.stderr)
+
+
+class ThreadTimes:
+    """What the kernel counts for the calling thread: time on a CPU and time runnable but kept
+    off one (waiting in a run queue), in seconds since the thread started (Linux
+    /proc/thread-self/schedstat, which counts these two whether or not schedstats are enabled).
+
+    Why: a late control step is either work (on a CPU), or waiting for a CPU (the scheduler ran
+    something else: a higher priority, or the kernel's guarantee to normally scheduled threads,
+    which since Linux 6.12 takes up to 50 ms of each CPU per second from real-time threads that
+    keep them off it, the fair server), or neither (asleep: waiting for the GIL, a lock, I/O).
+    The file is opened once per thread that reads it (it describes its opener); one read costs
+    ~1 us. `read()` is None where there is no such file."""
+
+    def __init__(self) -> None:
+        self._fds: dict[int, int] = {}
+
+    def read(self) -> tuple[float, float] | None:
+        """(on CPU, waiting for a CPU) [s] of the calling thread, or None."""
+        tid = threading.get_ident()
+        fd = self._fds.get(tid)
+        try:
+            if fd is None:
+                fd = self._fds[tid] = os.open("/proc/thread-self/schedstat", os.O_RDONLY)
+            on_cpu, waiting = os.pread(fd, 96, 0).split()[:2]
+            return int(on_cpu) * 1e-9, int(waiting) * 1e-9
+        except (OSError, ValueError):
+            return None
+
+    def close(self) -> None:
+        for fd in self._fds.values():
+            os.close(fd)
+        self._fds.clear()

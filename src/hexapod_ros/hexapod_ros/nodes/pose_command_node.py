@@ -60,10 +60,13 @@ from hexapod_ros.motion.pose_commander import (
 from hexapod_ros.nodes import local_link
 from hexapod_ros.nodes.logs import ERROR, INFO, WARN, EventLog
 from hexapod_ros.rotations import rpy_to_quaternion
+from hexapod_ros.scheduling import ThreadTimes
 
 #: Driver states whose refusal is latched until ~/recover (the hexapod goes to FAULT).
 LATCHED_DRIVER_STATES = (DriverState.FAULT, DriverState.STOPPED)
 TICK_TIMES_KEPT = 10_000  # control steps' durations kept for the benchmarks (~17 min at 10 Hz)
+#: late control steps that ~/stats describes (the last ones: when, and where their time went)
+LATE_STEPS_KEPT = 20
 
 
 def _ro(text: str) -> ParameterDescriptor:
@@ -123,6 +126,10 @@ class PoseCommandNode(Node):
         self.ticks = 0
         self._next_tick = None
         self._window: list[float] = []
+        # what kept the late steps: work, a wait for a CPU, or neither (scheduling.ThreadTimes)
+        self.late_steps: deque[dict] = deque(maxlen=LATE_STEPS_KEPT)
+        self._thread_times = ThreadTimes()
+        self._after_last_step: tuple[float, float] | None = None
         self._pending: list[tuple[_Hexapod, np.ndarray]] = []  # pose_cmds for the next control step
         if stats_period > 0:
             self._stats_pub = self.create_publisher(String, "~/stats", STATUS_QOS)
@@ -172,6 +179,7 @@ class PoseCommandNode(Node):
         for h in self.hexapods:
             local_link.withdraw(local_link.JOINT_STATES, self.context, h.namespace, h.link)
             local_link.retire(local_link.LEG_CMD, self.context, h.namespace, self)
+        self._thread_times.close()
         return super().destroy_node()
 
     def commander(self, index: int = 0) -> PoseCommander:
@@ -313,8 +321,10 @@ class PoseCommandNode(Node):
         """One control step: every hexapod's leg command, one batch of forward kinematics, the
         statuses due. Late: it started a whole period after it was due, or took longer than one."""
         t0 = time.monotonic()
+        at_start = self._thread_times.read()
         period = self.config.control_period
-        late = self._next_tick is not None and t0 - self._next_tick > period
+        due = self._next_tick
+        late = due is not None and t0 - due > period
         self._next_tick = (self._next_tick or t0) + period
         if self._next_tick < t0:  # fell behind: count it once, do not try to catch up
             self._next_tick = t0 + period
@@ -325,27 +335,50 @@ class PoseCommandNode(Node):
         for h in self.hexapods:
             self._stream(h, t0, (drivers, publications))
         self._flush_drivers(drivers)
+        flushed = time.monotonic()  # this step's frames are written
         for publisher, msg in publications:
             publisher.publish(msg)
         self._estimate(t0)
         published = [m for m in (self._publish_status(h, diagnostics=False) for h in self.hexapods) if m is not None]
         self._publish_diagnostics(published)
         dt = time.monotonic() - t0
+        at_end = self._thread_times.read()
         self.ticks += 1
-        self.late_ticks += late or dt > period
+        if late or dt > period:
+            self.late_ticks += 1
+            self.late_steps.append(self._describe_late(t0, dt, flushed - t0, due, at_start, at_end))
+        self._after_last_step = at_end
         self.tick_times.append(dt)
         self._window.append(dt)
 
+    def _describe_late(self, t0: float, dt: float, frames_after: float, due: float | None, at_start, at_end) -> dict:
+        """A late step for ~/stats: when (wall clock), how late it started, how long it took (and
+        after how long its frames were written), and of its time (and of the gap before it) how
+        much was on a CPU and how much waiting for one; the rest was asleep (the GIL, a lock, I/O)."""
+        row = {"at": round(time.time() - (time.monotonic() - t0), 3),
+               "started_late_s": round(max(0.0, t0 - due), 4) if due is not None else 0.0, "step_s": round(dt, 4),
+               "frames_written_after_s": round(frames_after, 4)}
+        if at_start is not None and at_end is not None:
+            row["on_cpu_s"] = round(at_end[0] - at_start[0], 4)
+            row["waiting_for_cpu_s"] = round(at_end[1] - at_start[1], 4)
+            if self._after_last_step is not None:
+                row["waiting_for_cpu_before_s"] = round(at_start[1] - self._after_last_step[1], 4)
+        return row
+
     def _publish_stats(self) -> None:
-        """~/stats: JSON of the control steps since the last report and the totals."""
+        """~/stats: JSON of `stats()`."""
+        self._stats_pub.publish(String(data=json.dumps(self.stats())))
+
+    def stats(self) -> dict:
+        """The control steps since the last call (p50, p99, max), the totals, and the last late steps
+        (`_describe_late`)."""
         window, self._window = sorted(self._window), []
         pick = lambda q: window[min(len(window) - 1, int(q * len(window)))] if window else 0.0  # noqa: E731
         moving = sum(1 for h in self.hexapods if h.commander.state == PoseStatus.MOVING)
-        self._stats_pub.publish(String(data=json.dumps({
-            "node": self.get_fully_qualified_name(), "hexapods": len(self.hexapods), "moving": moving,
-            "control_period_s": self.config.control_period, "steps_total": self.ticks, "late_total": self.late_ticks,
-            "step_p50_s": pick(0.5), "step_p99_s": pick(0.99), "step_max_s": window[-1] if window else 0.0,
-            "window_steps": len(window)})))
+        return {"node": self.get_fully_qualified_name(), "hexapods": len(self.hexapods), "moving": moving,
+                "control_period_s": self.config.control_period, "steps_total": self.ticks, "late_total": self.late_ticks,
+                "step_p50_s": pick(0.5), "step_p99_s": pick(0.99), "step_max_s": window[-1] if window else 0.0,
+                "window_steps": len(window), "late_recent": list(self.late_steps)}
 
     def _estimate(self, now: float) -> None:
         """One forward-kinematics call for every hexapod whose measured lengths changed; poses are

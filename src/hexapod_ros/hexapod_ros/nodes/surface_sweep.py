@@ -76,6 +76,8 @@ class Measurements:
     loads: dict = field(default_factory=dict)
     load_peak: dict = field(default_factory=dict)
     frames_per_second_peak: dict = field(default_factory=dict)
+    #: {(sector, wall time of its start): what the sector said of a late step while measuring}
+    late_steps: dict = field(default_factory=dict)
     measuring: bool = False
 
 
@@ -113,8 +115,12 @@ class SweepSession:
         row = json.loads(msg.data)
         if not self.m.measuring:
             return
-        self.m.stats_first.setdefault(sector, row)
+        first = self.m.stats_first.setdefault(sector, row)
         self.m.stats_last[sector] = row
+        before = {late["at"] for late in first.get("late_recent", ())}  # late before the measurement
+        for late in row.get("late_recent", ()):
+            if late["at"] not in before:
+                self.m.late_steps.setdefault((sector, late["at"]), late)
         if row.get("window_steps"):
             self.m.step_max = max(self.m.step_max, row["step_max_s"])
             self.m.step_p99_max = max(self.m.step_p99_max, row["step_p99_s"])
@@ -225,6 +231,8 @@ class SweepSession:
                 "per_sector": {s: {"steps": last[s]["steps_total"] - first[s]["steps_total"],
                                    "late": last[s]["late_total"] - first[s]["late_total"],
                                    "hexapods": last[s]["hexapods"]} for s in last},
+                "late_step_detail": [{"sector": sector, **late} for (sector, _), late in
+                                     sorted(self.m.late_steps.items(), key=lambda item: item[0][1])],
                 "bus_utilisation_peak": self.m.load_peak, "bus_frames_per_second_peak": self.m.frames_per_second_peak,
                 "bus_planned_worst_case": {b: r.get("planned_worst_case_utilisation") for b, r in self.m.loads.items()}}
 
