@@ -560,6 +560,24 @@ def test_packed_chunk_indexes_are_written_as_the_library_had_them(tmp_path):
     assert in_file[:len(held)] == held and len(in_file) <= len(held) + 1  # + the chunk close() ends
 
 
+def test_packed_offsets_give_back_every_pair_in_order_and_take_a_tenth_of_the_record_s_bytes():
+    import random
+
+    rng = random.Random(3)
+    for _ in range(100):  # any ids and offsets, in any order: the differences wrap, nothing is lost
+        pairs = {rng.randrange(1 << 16): rng.randrange(1 << 64) for _ in range(rng.randrange(0, 40))}
+        packed = PackedOffsets(pairs)
+        assert len(packed) == len(pairs) and list(packed.items()) == list(pairs.items())
+    # a recorder's chunk: ~1,100 of 1,317 channels, each channel's message index after the one before
+    offset, pairs = 10_000_000, {}
+    for channel in sorted(rng.sample(range(1, 1318), 1100)):
+        pairs[channel] = offset
+        offset += 31 + 16 * rng.randint(1, 3)
+    packed = PackedOffsets(pairs)
+    assert list(packed.items()) == list(pairs.items())
+    assert len(packed._packed) < 0.15 * 10 * len(pairs)  # the record's own layout: 10 bytes a channel
+
+
 def test_recovering_twice_keeps_both_damaged_originals(tmp_path):
     write_suite_bag(tmp_path / "bag", count=100, chunk_size=2048)
     path = tmp_path / "bag" / "bag_0.mcap"

@@ -26,7 +26,7 @@ from hexapod_ros.visual.colours import (
     usage_colour,
 )
 from hexapod_ros.visual.hexapod_view import HexapodMarkerBuilder
-from hexapod_ros.visual.markers import DELETE, DELETEALL, MarkerDelete, MarkerStream
+from hexapod_ros.visual.markers import DELETE, DELETEALL, MarkerDelete, MarkerSpec, MarkerStream
 from hexapod_ros.visual.surface_view import (
     StateError,
     SurfaceMarkerBuilder,
@@ -379,3 +379,39 @@ def test_foxglove_layout_shows_the_surface_topics():
     assert plotted == {"/studio_script/surface_metrics"}
     fields = {p["value"].split(".")[1] for pid, cfg in panels.items() if pid.startswith("Plot!") for p in cfg["paths"]}
     assert all(f"{f}:" in script["sourceCode"] for f in fields)
+
+
+@pytest.mark.ros
+def test_the_latched_markers_history_holds_at_most_its_depth_of_key_frames(rclpy_context):
+    """The writer's history reuses its payload buffers grown: with key frames landing in new
+    buffers, its memory (glibc's in use) rises to depth x key frame and no further; the depth
+    keeps that under 4.5 MB, 2 % of the manager's process (hexapod_msgs_py.qos.MARKERS_QOS)."""
+    import random
+
+    from std_msgs.msg import UInt8MultiArray
+
+    from hexapod_msgs_py.qos import MARKERS_QOS
+    from hexapod_ros.memory import allocator_usage
+
+    if allocator_usage() is None:
+        pytest.skip("needs glibc's mallinfo2")
+    key_frame_bytes = 363_000  # the default surface's key frame, serialized
+    key, delta = UInt8MultiArray(data=bytes(key_frame_bytes)), UInt8MultiArray(data=bytes(2000))
+    node = rclpy.create_node("markers_history_memory", context=rclpy_context)
+    try:
+        pub = node.create_publisher(UInt8MultiArray, "markers_history_memory", MARKERS_QOS)
+        stream = MarkerStream("dish", history_depth=MARKERS_QOS.depth)
+        rng = random.Random(7)
+        pub.publish(key)
+        before = allocator_usage()["malloc_in_use"]
+        for k in range(400):
+            if rng.random() < 0.2:  # a new subscriber, or the key frame period: a key frame off the cycle
+                stream.request_keyframe()
+            items = stream.update([MarkerSpec("count", 0, "text", "dish", text=str(k))], float(k))
+            pub.publish(key if stream.deltas_since_keyframe == 0 else delta)
+            assert items
+        grown = allocator_usage()["malloc_in_use"] - before
+        assert stream.keyframes > 50
+        assert grown < 12 * key_frame_bytes, f"{grown / 1e6:.1f} MB"
+    finally:
+        node.destroy_node()

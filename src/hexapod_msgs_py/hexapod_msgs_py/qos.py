@@ -51,7 +51,15 @@ DIAGNOSTICS_QOS = QoSProfile(
 #: Markers (visualization_msgs/MarkerArray): latched, and deep enough that a late joiner gets the
 #: last full snapshot and every change since (the publisher re-sends a full snapshot before the
 #: changes since the last one would overflow this depth; hexapod_ros.visual.markers).
+#: Why 10 and not deeper: the writer's history keeps one payload buffer per sample it holds, and
+#: rmw_fastrtps reuses them grown, never shrunk (PREALLOCATED_WITH_REALLOC). A key frame landing in
+#: a buffer that held only deltas grows that buffer to the key frame's size (the default surface's:
+#: 363 kB), so the history ends up at depth x key frame. At 100 that was the manager's steady growth
+#: in the soak (+11 MB over 28 minutes, glibc's memory in use, ~one key frame a minute, on its way
+#: to 36 MB); at 10 it is at most 3.8 MB, reached within the first 300 publications
+#: (tests/test_markers.py). The price is a key frame every 9 changes (4.5 s at 2 Hz while the
+#: surface moves), not every 99.
 MARKERS_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=100,
+    history=HistoryPolicy.KEEP_LAST, depth=10,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )

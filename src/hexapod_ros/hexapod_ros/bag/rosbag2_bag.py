@@ -19,6 +19,7 @@ import os
 import re
 import stat
 import struct
+import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -79,28 +80,43 @@ class _TopicState:
 
 
 class PackedOffsets:
-    """One chunk's message index offsets {channel id: offset}, packed as the Chunk Index record
-    lays them out (uint16 id, uint64 offset, little-endian): 10 bytes a channel, not a dict's ~90.
+    """One chunk's message index offsets {channel id: offset}, kept compressed: each channel id
+    and offset as the difference from the one before it (uint16, uint64 little-endian), then
+    zlib (level 1). ~1 byte a channel, not a dict's ~90 (nor the 10 of the record's own layout).
 
     The mcap library keeps every chunk's index in memory until its file closes (the summary is
     written from them), each with a dict of the chunk's channels. A recorder flushing every 0.5 s
-    on ~1,300 topics holds ~600 per 5-minute file, ~42 MB of dicts, and that was the recorder's
-    memory growth in the surface soak (`benchmarks/bench_bag_index_memory.py` measures both).
+    on ~1,300 topics holds ~600 per 5-minute file: ~42 MB of dicts, and that was the recorder's
+    memory growth in the surface soak; packed as the record lays them out, 6.6 MB, still most of
+    its growth over a file (+10 MB in the thread arenas between minute 1 and 5 of a soak). The ids
+    and the offsets of a chunk's index both increase (the library writes the chunk's message
+    indexes one after the other), so the differences are small and zlib takes 11,000 bytes to
+    ~1,200, in ~60 us, twice a second (`benchmarks/bench_bag_index_memory.py`: a 600-chunk file's
+    indexes held 41.6 MB as dicts, 0.46 MB packed).
     The library's `ChunkIndex.write` reads only `len()` and `items()`, so each record is the same
     byte for byte (`tests/test_bag_format.py`)."""
 
-    __slots__ = ("_packed",)
+    __slots__ = ("_count", "_packed")
     _PAIR = struct.Struct("<HQ")
 
     def __init__(self, offsets: dict[int, int]) -> None:
         pair = self._PAIR.pack
-        self._packed = b"".join(pair(channel, offset) for channel, offset in offsets.items())
+        last_channel = last_offset = 0
+        deltas = []
+        for channel, offset in offsets.items():  # modulo the field widths: any order round-trips
+            deltas.append(pair((channel - last_channel) & 0xFFFF, (offset - last_offset) & 0xFFFFFFFFFFFFFFFF))
+            last_channel, last_offset = channel, offset
+        self._count = len(deltas)
+        self._packed = zlib.compress(b"".join(deltas), 1)
 
     def __len__(self) -> int:
-        return len(self._packed) // self._PAIR.size
+        return self._count
 
     def items(self) -> Iterator[tuple[int, int]]:
-        return self._PAIR.iter_unpack(self._packed)
+        channel = offset = 0
+        for d_channel, d_offset in self._PAIR.iter_unpack(zlib.decompress(self._packed)):
+            channel, offset = (channel + d_channel) & 0xFFFF, (offset + d_offset) & 0xFFFFFFFFFFFFFFFF
+            yield channel, offset
 
 
 def _chunk_indexes(writer: Writer) -> list | None:

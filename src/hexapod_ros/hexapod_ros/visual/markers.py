@@ -70,7 +70,7 @@ class MarkerStream:
     """See the module text. `update(specs, now)` returns the list to publish (empty: nothing)."""
 
     frame_id: str
-    history_depth: int = 100
+    history_depth: int = 10  # the topic's (hexapod_msgs_py.qos.MARKERS_QOS: why 10)
     keyframe_period: float = 60.0  # [s]
     sent: dict = field(default_factory=dict)
     deltas_since_keyframe: int = 0
