@@ -112,6 +112,8 @@ def test_a_late_control_step_is_counted_and_said_where_its_time_went(sector):
     late = stats["late_recent"][0]
     assert late["started_late_s"] >= period and 0 <= late["frames_written_after_s"] <= late["step_s"]
     assert abs(late["at"] - time.time()) < 60
+    phases = late["planning_s"] + late["streaming_s"] + late["writing_frames_s"]
+    assert abs(phases - late["frames_written_after_s"]) < 0.001
     if "on_cpu_s" in late:  # Linux: the kept-away thread spun, so it was on a CPU, not waiting
         assert 0 <= late["on_cpu_s"] <= late["step_s"] + 0.01 and late["waiting_for_cpu_s"] >= 0
         assert late["waiting_for_cpu_before_s"] >= 0

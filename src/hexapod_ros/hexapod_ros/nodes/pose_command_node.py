@@ -332,8 +332,10 @@ class PoseCommandNode(Node):
         publications: list = []
         if self._pending:
             self._start_pending(t0, publications)
+        planned = time.monotonic()
         for h in self.hexapods:
             self._stream(h, t0, (drivers, publications))
+        streamed = time.monotonic()
         self._flush_drivers(drivers)
         flushed = time.monotonic()  # this step's frames are written
         for publisher, msg in publications:
@@ -346,18 +348,23 @@ class PoseCommandNode(Node):
         self.ticks += 1
         if late or dt > period:
             self.late_ticks += 1
-            self.late_steps.append(self._describe_late(t0, dt, flushed - t0, due, at_start, at_end))
+            self.late_steps.append(self._describe_late(t0, dt, (planned, streamed, flushed), due, at_start, at_end))
         self._after_last_step = at_end
         self.tick_times.append(dt)
         self._window.append(dt)
 
-    def _describe_late(self, t0: float, dt: float, frames_after: float, due: float | None, at_start, at_end) -> dict:
-        """A late step for ~/stats: when (wall clock), how late it started, how long it took (and
-        after how long its frames were written), and of its time (and of the gap before it) how
-        much was on a CPU and how much waiting for one; the rest was asleep (the GIL, a lock, I/O)."""
+    def _describe_late(self, t0: float, dt: float, phases: tuple[float, float, float], due: float | None,
+                       at_start, at_end) -> dict:
+        """A late step for ~/stats: when (wall clock), how late it started, how long it took and its
+        phases (the new moves planned, every hexapod's sample streamed, the drivers' frames
+        written: `frames_written_after_s` is the sum), and of its time (and of the gap before it)
+        how much was on a CPU and how much waiting for one; the rest was asleep (the GIL, a lock,
+        I/O)."""
+        planned, streamed, flushed = phases
         row = {"at": round(time.time() - (time.monotonic() - t0), 3),
                "started_late_s": round(max(0.0, t0 - due), 4) if due is not None else 0.0, "step_s": round(dt, 4),
-               "frames_written_after_s": round(frames_after, 4)}
+               "planning_s": round(planned - t0, 4), "streaming_s": round(streamed - planned, 4),
+               "writing_frames_s": round(flushed - streamed, 4), "frames_written_after_s": round(flushed - t0, 4)}
         if at_start is not None and at_end is not None:
             row["on_cpu_s"] = round(at_end[0] - at_start[0], 4)
             row["waiting_for_cpu_s"] = round(at_end[1] - at_start[1], 4)

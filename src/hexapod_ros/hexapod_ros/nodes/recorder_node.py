@@ -70,7 +70,7 @@ from hexapod_ros.bag.rosbag2_metadata import (
     RELIABILITY_NAMES,
     QosProfile,
 )
-from hexapod_ros.memory import freeze_startup_objects, release_free_memory_every
+from hexapod_ros.memory import freeze_startup_objects, keep_large_blocks_mapped, release_free_memory_every
 from hexapod_ros.scheduling import ask_for_fifo
 
 _INFINITE_NS = 0x7FFFFFFFFFFFFFFF
@@ -622,7 +622,10 @@ def run_recorder(args: argparse.Namespace, ros_args: list[str] | None = None) ->
     rclpy.init(args=["hexapod-ros", *(ros_args or [])], context=context,
                signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
     node = None
-    releasing = release_free_memory_every()  # the backlog's free memory back (hexapod_ros.memory)
+    # large blocks (chunk buffers, key frames of markers) mapped and unmapped, not left as holes in
+    # the heap, and the backlog's free memory back (hexapod_ros.memory)
+    keep_large_blocks_mapped()
+    releasing = release_free_memory_every()
     try:
         try:
             node = RecorderNode(output, topics, args.regex, args.exclude_regex,
