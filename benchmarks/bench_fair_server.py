@@ -7,9 +7,10 @@ A thread under SCHED_FIFO spins on CPU 0 and notes every gap in its own progress
 spinning on the same CPU. Since Linux 6.12 the kernel's fair server (a deadline server for the
 normal class, 50 ms per 1 s per CPU by default) runs normal threads that real-time ones have kept
 off a CPU, preempting the real-time ones; before it, real-time throttling
-(sched_rt_runtime_us, 95 % of each second) did the like. This is what the residual late control
-steps of the surface under SCHED_FIFO are (docs/surface.md, "Late control steps and SCHED_FIFO"):
-a sector's step of more than ~46 ms that such a gap falls into takes more than its 100 ms.
+(sched_rt_runtime_us, 95 % of each second) did the like. A sector's control step of more than
+~46 ms that such a gap fell into would take more than its 100 ms; the late steps caught so far
+were not that (they slept: docs/surface.md, "Late control steps and SCHED_FIFO"), but this is
+what a late step with ~50 ms `waiting_for_cpu_s` would be.
 
 Needs CAP_SYS_NICE (root); without it, one line saying so and exit 1.
 """
