@@ -528,6 +528,37 @@ def test_frames_leave_in_the_order_the_driver_made_them_even_across_threads(rig)
     assert wait_for(lambda: all(a["state"] == "IDLE" for a in r.sim_state()["axes"].values()), TIMEOUT), r.sim_state()
 
 
+def test_a_batch_of_commands_says_where_its_time_went(rig):
+    """A late control step's record names the slowest bus's parts: how long the batch waited for
+    the ordering lock (the reader thread holds it while it handles a read), checked, wrote and
+    announced."""
+    import numpy as np
+
+    r = rig()
+    backend = r.node.backend
+    taken, release = threading.Event(), threading.Event()
+
+    def reader_like():
+        with backend._order:
+            taken.set()
+            release.wait(0.2)  # the lock held for this long: the time to be accounted
+
+    holder = threading.Thread(target=reader_like)
+    holder.start()
+    try:
+        assert taken.wait(TIMEOUT)
+        q = np.array([H0 + 0.001] * 3 + [L0 + 0.001] * 3)
+        outcomes = backend.command_many([(0, q, 0.0)], time.monotonic())  # a command of age 0
+    finally:
+        release.set()
+        holder.join()
+    assert outcomes[0].ok, outcomes[0].message
+    parts = backend.last_command_parts
+    assert set(parts) == {"waiting_for_order_s", "checking_s", "sending_s", "announcing_s"}
+    assert parts["waiting_for_order_s"] >= 0.15 and min(parts.values()) >= 0
+    assert r.wait_steps([round(0.001 / STEP)] * 6)
+
+
 def test_malformed_and_unknown_frames_are_counted_and_ignored(rig):
     r = rig()
     for kind in ("malformed", "unknown-frame", "short-frame", "malformed"):

@@ -117,3 +117,29 @@ def test_a_late_control_step_is_counted_and_said_where_its_time_went(sector):
     if "on_cpu_s" in late:  # Linux: the kept-away thread spun, so it was on a CPU, not waiting
         assert 0 <= late["on_cpu_s"] <= late["step_s"] + 0.01 and late["waiting_for_cpu_s"] >= 0
         assert late["waiting_for_cpu_before_s"] >= 0
+
+
+def test_a_late_step_names_its_slowest_bus_write(sector):
+    """A bus driver in the process (here a consumer of the first hexapod's leg commands) says at
+    its flush where its time went; a late step's record carries the slowest one's account."""
+    from hexapod_ros.nodes import local_link
+
+    delivered: list = []
+    flushed: list = []
+    consumer = local_link.Consumer(delivered.append, lambda: None, lambda: None,
+                                   flush=lambda: flushed.append(1) or {"sending_s": 0.001})
+    local_link.consume(local_link.LEG_CMD, sector.context, "/batch/m000", consumer)
+    try:
+        for h in sector.hexapods:
+            sector._on_pose_cmd(h, pose_cmd(0.002))
+        sector._on_tick()  # the moves start, their first samples go out
+        due = sector._next_tick
+        while time.monotonic() < due + 2 * sector.config.control_period:  # the executor's thread kept away
+            pass
+        sector._on_tick()
+        assert delivered and len(flushed) == 2
+        late = sector.late_steps[-1]
+        assert late["slowest_bus_write"]["sending_s"] == 0.001
+        assert 0 <= late["slowest_bus_write"]["took_s"] <= late["writing_frames_s"] + 0.001
+    finally:
+        local_link.withdraw(local_link.LEG_CMD, sector.context, "/batch/m000", consumer)

@@ -71,6 +71,9 @@ class StepperBackend(DriverBackend):
         self._frames = 0
         self._warned_untrusted = ""
         self._observed: float | None = None  # monotonic [s] when the reader last had read everything
+        #: where the last command_many's time went: waiting for `_order` (the reader holds it while
+        #: it handles a read and writes its replies), checking, the write, the announcement
+        self.last_command_parts: dict | None = None
 
     @property
     def hexapod_ids(self) -> list[int]:
@@ -135,12 +138,20 @@ class StepperBackend(DriverBackend):
         return self.command_many([(index, lengths, stamp_age)], now)[0]
 
     def command_many(self, commands, now: float) -> list[Outcome]:
-        """Every command checked under one lock, their frames in one write, one announcement."""
+        """Every command checked under one lock, their frames in one write, one announcement.
+        `last_command_parts` says where the call's time went (a late control step's record)."""
+        asked = time.monotonic()
         with self._order:
+            ordered = time.monotonic()
             with self._lock:
                 results = [self.core.command_lengths(index, lengths, age, now) for index, lengths, age in commands]
+            checked = time.monotonic()
             self._send(FrameArray.concat([r.frames for r in results if len(r.frames)]))
+            sent = time.monotonic()
         self._announce()
+        self.last_command_parts = {"waiting_for_order_s": round(ordered - asked, 4),
+                                   "checking_s": round(checked - ordered, 4), "sending_s": round(sent - checked, 4),
+                                   "announcing_s": round(time.monotonic() - sent, 4)}
         return [Outcome(r.ok, r.message) for r in results]
 
     def stop(self, index: int, now: float) -> Outcome:

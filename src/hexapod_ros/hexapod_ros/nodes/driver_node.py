@@ -501,18 +501,18 @@ class DriverNode(LifecycleNode):
         now (the age is the command's way here; the rest of the step is this process's own time)."""
         self._pending_leg_cmds.append((index, msg, self.get_clock().now().nanoseconds))
 
-    def _flush_leg_cmds(self) -> None:
-        """The leg commands a local pose-command node handed over in one control step, as one batch."""
+    def _flush_leg_cmds(self) -> dict | None:
+        """The leg commands a local pose-command node handed over in one control step, as one
+        batch; where the backend's time went, where it says (`StepperBackend.last_command_parts`)."""
         pending, self._pending_leg_cmds = self._pending_leg_cmds, []
-        if pending:
-            self._command(pending)
+        return self._command(pending) if pending else None
 
-    def _command(self, commands: list[tuple[int, JointState, int]]) -> None:
+    def _command(self, commands: list[tuple[int, JointState, int]]) -> dict | None:
         """Leg commands (hexapod index, JointState, received [ns]) checked and sent by the
         backend in one batch."""
         backend = self.backend
         if backend is None:
-            return
+            return None
         started = time.perf_counter()
         batch = []
         for index, msg, now_ns in commands:
@@ -528,10 +528,11 @@ class DriverNode(LifecycleNode):
                 age = (now_ns - (stamp.sec * 1_000_000_000 + stamp.nanosec)) * 1e-9
             batch.append((index, lengths, age))
         if not batch:
-            return
+            return None
         outcomes = backend.command_many(batch, time.monotonic())
         elapsed = time.perf_counter() - started
         self.metrics.command_latency.extend(elapsed for outcome in outcomes if outcome.ok)
+        return getattr(backend, "last_command_parts", None)
 
     def _on_tick(self) -> None:
         backend = self.backend

@@ -286,11 +286,18 @@ class PoseCommandNode(Node):
             self._publish_status(h, force=True)
 
     # ------------------------------------------------------------------ control step
-    def _flush_drivers(self, drivers: dict) -> None:
-        """The local drivers have this step's leg commands: each sends them as one batch."""
+    def _flush_drivers(self, drivers: dict) -> dict | None:
+        """The local drivers have this step's leg commands: each sends them as one batch. Returns
+        the slowest one's account of its time (`took_s` and what its driver said), or None."""
+        slowest = None
         for driver in drivers.values():
             if driver.flush is not None:
-                driver.flush()
+                t = time.monotonic()
+                parts = driver.flush()
+                took = time.monotonic() - t
+                if slowest is None or took > slowest["took_s"]:
+                    slowest = {"took_s": round(took, 4), **(parts or {})}
+        return slowest
 
     def _stream(self, h: _Hexapod, now: float, step: tuple[dict, list] | None = None) -> None:
         """The leg command of `h` at `now`, if any. A local driver gets it in hand and sends it
@@ -336,7 +343,7 @@ class PoseCommandNode(Node):
         for h in self.hexapods:
             self._stream(h, t0, (drivers, publications))
         streamed = time.monotonic()
-        self._flush_drivers(drivers)
+        slowest_bus = self._flush_drivers(drivers)
         flushed = time.monotonic()  # this step's frames are written
         for publisher, msg in publications:
             publisher.publish(msg)
@@ -349,6 +356,8 @@ class PoseCommandNode(Node):
         if late or dt > period:
             self.late_ticks += 1
             self.late_steps.append(self._describe_late(t0, dt, (planned, streamed, flushed), due, at_start, at_end))
+            if slowest_bus is not None:
+                self.late_steps[-1]["slowest_bus_write"] = slowest_bus
         self._after_last_step = at_end
         self.tick_times.append(dt)
         self._window.append(dt)
