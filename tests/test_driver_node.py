@@ -553,7 +553,7 @@ def test_a_batch_of_commands_says_where_its_time_went(rig):
         release.set()
         holder.join()
     assert outcomes[0].ok, outcomes[0].message
-    parts = backend.last_command_parts
+    parts = backend.last_command_times.parts()
     assert set(parts) == {"waiting_for_order_s", "checking_s", "sending_s", "announcing_s"}
     assert parts["waiting_for_order_s"] >= 0.15 and min(parts.values()) >= 0
     assert r.wait_steps([round(0.001 / STEP)] * 6)

@@ -107,7 +107,7 @@ def test_a_late_control_step_is_counted_and_said_where_its_time_went(sector):
         pass
     sector._on_tick()
     assert sector.late_ticks == 1 and sector.ticks == 3
-    stats = sector.stats()
+    stats = sector.take_stats()
     assert stats["late_total"] == 1 and len(stats["late_recent"]) == 1
     late = stats["late_recent"][0]
     assert late["started_late_s"] >= period and 0 <= late["frames_written_after_s"] <= late["step_s"]
@@ -122,12 +122,13 @@ def test_a_late_control_step_is_counted_and_said_where_its_time_went(sector):
 def test_a_late_step_names_its_slowest_bus_write(sector):
     """A bus driver in the process (here a consumer of the first hexapod's leg commands) says at
     its flush where its time went; a late step's record carries the slowest one's account."""
+    from hexapod_ros.driver.backend import CommandTimes
     from hexapod_ros.nodes import local_link
 
     delivered: list = []
     flushed: list = []
     consumer = local_link.Consumer(delivered.append, lambda: None, lambda: None,
-                                   flush=lambda: flushed.append(1) or {"sending_s": 0.001})
+                                   flush=lambda: flushed.append(1) or CommandTimes(0.0, 0.0, 0.0, 0.001, 0.001))
     local_link.consume(local_link.LEG_CMD, sector.context, "/batch/m000", consumer)
     try:
         for h in sector.hexapods:

@@ -24,7 +24,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
@@ -34,6 +34,23 @@ OK, WARN, ERROR, STALE = 0, 1, 2, 3
 
 class DriverError(RuntimeError):
     """The bus or its controllers could not be brought up; the message is one line naming why."""
+
+
+class CommandTimes(NamedTuple):
+    """Monotonic times [s] of one batch of leg commands through a backend: asked, the ordering
+    lock taken, checked, written, announced. Kept raw at every control step; `parts()` only
+    for a step that was late."""
+
+    asked: float
+    ordered: float
+    checked: float
+    sent: float
+    done: float
+
+    def parts(self) -> dict:
+        return {"waiting_for_order_s": round(self.ordered - self.asked, 4),
+                "checking_s": round(self.checked - self.ordered, 4), "sending_s": round(self.sent - self.checked, 4),
+                "announcing_s": round(self.done - self.sent, 4)}
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,7 @@ from hexapod_ros.driver.backend import (
     OK,
     WARN,
     BackendListener,
+    CommandTimes,
     DiagnosticEntry,
     DriverBackend,
     DriverError,
@@ -73,7 +74,7 @@ class StepperBackend(DriverBackend):
         self._observed: float | None = None  # monotonic [s] when the reader last had read everything
         #: where the last command_many's time went: waiting for `_order` (the reader holds it while
         #: it handles a read and writes its replies), checking, the write, the announcement
-        self.last_command_parts: dict | None = None
+        self.last_command_times: CommandTimes | None = None
 
     @property
     def hexapod_ids(self) -> list[int]:
@@ -139,7 +140,7 @@ class StepperBackend(DriverBackend):
 
     def command_many(self, commands, now: float) -> list[Outcome]:
         """Every command checked under one lock, their frames in one write, one announcement.
-        `last_command_parts` says where the call's time went (a late control step's record)."""
+        `last_command_times` says where the call's time went (a late control step's record)."""
         asked = time.monotonic()
         with self._order:
             ordered = time.monotonic()
@@ -149,9 +150,7 @@ class StepperBackend(DriverBackend):
             self._send(FrameArray.concat([r.frames for r in results if len(r.frames)]))
             sent = time.monotonic()
         self._announce()
-        self.last_command_parts = {"waiting_for_order_s": round(ordered - asked, 4),
-                                   "checking_s": round(checked - ordered, 4), "sending_s": round(sent - checked, 4),
-                                   "announcing_s": round(time.monotonic() - sent, 4)}
+        self.last_command_times = CommandTimes(asked, ordered, checked, sent, time.monotonic())
         return [Outcome(r.ok, r.message) for r in results]
 
     def stop(self, index: int, now: float) -> Outcome:

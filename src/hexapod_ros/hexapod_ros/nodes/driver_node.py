@@ -51,7 +51,7 @@ from hexapod_msgs_py.names import DEFAULT_HEXAPOD_NAMESPACE, Topics, join_topic
 from hexapod_msgs_py.qos import COMMAND_QOS, DIAGNOSTICS_QOS, STATE_QOS, STATUS_QOS
 from hexapod_msgs_py.status import DriverStatus
 from hexapod_ros.config_loading import ConfigError
-from hexapod_ros.driver.backend import ERROR, OK, STALE, WARN, DriverBackend, DriverError, Outcome
+from hexapod_ros.driver.backend import ERROR, OK, STALE, WARN, CommandTimes, DriverBackend, DriverError, Outcome
 from hexapod_ros.driver.config import (
     PARAMETER_DESCRIPTIONS,
     PARAMETER_RANGES,
@@ -501,13 +501,13 @@ class DriverNode(LifecycleNode):
         now (the age is the command's way here; the rest of the step is this process's own time)."""
         self._pending_leg_cmds.append((index, msg, self.get_clock().now().nanoseconds))
 
-    def _flush_leg_cmds(self) -> dict | None:
+    def _flush_leg_cmds(self) -> CommandTimes | None:
         """The leg commands a local pose-command node handed over in one control step, as one
-        batch; where the backend's time went, where it says (`StepperBackend.last_command_parts`)."""
+        batch; where the backend's time went, where it says (`StepperBackend.last_command_times`)."""
         pending, self._pending_leg_cmds = self._pending_leg_cmds, []
         return self._command(pending) if pending else None
 
-    def _command(self, commands: list[tuple[int, JointState, int]]) -> dict | None:
+    def _command(self, commands: list[tuple[int, JointState, int]]) -> CommandTimes | None:
         """Leg commands (hexapod index, JointState, received [ns]) checked and sent by the
         backend in one batch."""
         backend = self.backend
@@ -532,7 +532,7 @@ class DriverNode(LifecycleNode):
         outcomes = backend.command_many(batch, time.monotonic())
         elapsed = time.perf_counter() - started
         self.metrics.command_latency.extend(elapsed for outcome in outcomes if outcome.ok)
-        return getattr(backend, "last_command_parts", None)
+        return getattr(backend, "last_command_times", None)
 
     def _on_tick(self) -> None:
         backend = self.backend

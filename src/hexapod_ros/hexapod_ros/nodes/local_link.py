@@ -34,13 +34,14 @@ class Consumer:
     """What the receiving node registers for one hexapod namespace and link kind."""
 
     def __init__(self, deliver: Callable, on_link: Callable[[], None], on_unlink: Callable[[], None],
-                 flush: Callable[[], dict | None] | None = None) -> None:
+                 flush: Callable[[], object | None] | None = None) -> None:
         self.deliver = deliver  # deliver(msg), on the producer's executor thread
         self.on_link = on_link  # the DDS subscription is no longer needed
         self.on_unlink = on_unlink  # take the DDS subscription again
         # flush(): the producer has delivered all it had for now (one control step); a consumer
         # that batches its work (a bus driver: one write per bus, not one per hexapod) does it now,
-        # and may say where its time went (a dict, for a late step's record; else None)
+        # and may say where its time went (driver.backend.CommandTimes, for a late step's record;
+        # else None)
         self.flush = flush
 
 

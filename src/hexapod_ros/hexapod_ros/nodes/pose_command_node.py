@@ -47,6 +47,7 @@ from hexapod_msgs_py.conversions import (
 from hexapod_msgs_py.names import DEFAULT_HEXAPOD_NAMESPACE, DriverState, PoseStatus, Topics, join_topic
 from hexapod_msgs_py.qos import COMMAND_QOS, DIAGNOSTICS_QOS, STATE_QOS, STATUS_QOS
 from hexapod_msgs_py.status import DriverStatus, PoseCommandStatus
+from hexapod_ros.driver.backend import CommandTimes
 from hexapod_ros.errors import HexapodError
 from hexapod_ros.kinematics import Hexapod
 from hexapod_ros.motion.pose_commander import (
@@ -286,17 +287,17 @@ class PoseCommandNode(Node):
             self._publish_status(h, force=True)
 
     # ------------------------------------------------------------------ control step
-    def _flush_drivers(self, drivers: dict) -> dict | None:
+    def _flush_drivers(self, drivers: dict) -> tuple[float, CommandTimes | None] | None:
         """The local drivers have this step's leg commands: each sends them as one batch. Returns
-        the slowest one's account of its time (`took_s` and what its driver said), or None."""
+        the slowest one's time and its own account of it (what its flush returned), or None."""
         slowest = None
         for driver in drivers.values():
             if driver.flush is not None:
                 t = time.monotonic()
-                parts = driver.flush()
+                times = driver.flush()
                 took = time.monotonic() - t
-                if slowest is None or took > slowest["took_s"]:
-                    slowest = {"took_s": round(took, 4), **(parts or {})}
+                if slowest is None or took > slowest[0]:
+                    slowest = (took, times)
         return slowest
 
     def _stream(self, h: _Hexapod, now: float, step: tuple[dict, list] | None = None) -> None:
@@ -355,20 +356,19 @@ class PoseCommandNode(Node):
         self.ticks += 1
         if late or dt > period:
             self.late_ticks += 1
-            self.late_steps.append(self._describe_late(t0, dt, (planned, streamed, flushed), due, at_start, at_end))
-            if slowest_bus is not None:
-                self.late_steps[-1]["slowest_bus_write"] = slowest_bus
+            self.late_steps.append(self._describe_late(t0, dt, (planned, streamed, flushed), due, at_start, at_end,
+                                                       slowest_bus))
         self._after_last_step = at_end
         self.tick_times.append(dt)
         self._window.append(dt)
 
     def _describe_late(self, t0: float, dt: float, phases: tuple[float, float, float], due: float | None,
-                       at_start, at_end) -> dict:
+                       at_start, at_end, slowest_bus: tuple[float, CommandTimes | None] | None) -> dict:
         """A late step for ~/stats: when (wall clock), how late it started, how long it took and its
         phases (the new moves planned, every hexapod's sample streamed, the drivers' frames
-        written: `frames_written_after_s` is the sum), and of its time (and of the gap before it)
-        how much was on a CPU and how much waiting for one; the rest was asleep (the GIL, a lock,
-        I/O)."""
+        written: `frames_written_after_s` is the sum), of its time (and of the gap before it)
+        how much was on a CPU and how much waiting for one (the rest was asleep: the GIL, a lock,
+        I/O), and its slowest bus write with that driver's parts of it."""
         planned, streamed, flushed = phases
         row = {"at": round(time.time() - (time.monotonic() - t0), 3),
                "started_late_s": round(max(0.0, t0 - due), 4) if due is not None else 0.0, "step_s": round(dt, 4),
@@ -379,15 +379,18 @@ class PoseCommandNode(Node):
             row["waiting_for_cpu_s"] = round(at_end[1] - at_start[1], 4)
             if self._after_last_step is not None:
                 row["waiting_for_cpu_before_s"] = round(at_start[1] - self._after_last_step[1], 4)
+        if slowest_bus is not None:
+            took, times = slowest_bus
+            row["slowest_bus_write"] = {"took_s": round(took, 4), **(times.parts() if times is not None else {})}
         return row
 
     def _publish_stats(self) -> None:
-        """~/stats: JSON of `stats()`."""
-        self._stats_pub.publish(String(data=json.dumps(self.stats())))
+        """~/stats: JSON of `take_stats()`."""
+        self._stats_pub.publish(String(data=json.dumps(self.take_stats())))
 
-    def stats(self) -> dict:
-        """The control steps since the last call (p50, p99, max), the totals, and the last late steps
-        (`_describe_late`)."""
+    def take_stats(self) -> dict:
+        """The control steps since the last call (p50, p99, max; the window starts again), the
+        totals, and the last late steps (`_describe_late`)."""
         window, self._window = sorted(self._window), []
         pick = lambda q: window[min(len(window) - 1, int(q * len(window)))] if window else 0.0  # noqa: E731
         moving = sum(1 for h in self.hexapods if h.commander.state == PoseStatus.MOVING)
